@@ -1,0 +1,160 @@
+"""Benchmark of the PSF core: rasterize + buffer, the exact EDT, and SafetyFunction queries.
+
+Scene: the default workspace (-1, 1)^2 x (0, 2) m at 100^3 (2 cm), 5 spheres + 5 rotated
+boxes. Figures (medians of many repeats, after compilation, same run as their baselines):
+
+* analytic path: ``buffer_shapes`` (rasterize 10 primitives inflated by 0.15 m + border) vs
+  evaluating every shape on every cell centre with numpy (naive);
+* voxel path: ``buffer`` of an arbitrary occupancy (the shapes plus a random point cloud)
+  through our exact EDT vs :func:`scipy.ndimage.distance_transform_edt`;
+* 1000-point ``evaluate`` / ``query`` (value, gradient, dh/dt), random and clustered points,
+  vs scipy's ``RegularGridInterpolator`` (trilinear values only, no gradient);
+* ``SafetyFunction.update`` at 100^3 (copy, finiteness check and the dh/dt field).
+
+Columns: median and 10th percentile (the uncontended time on a shared machine).
+
+Run: ``python benchmarks/bench_core.py [--repeats N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from scipy import ndimage
+from scipy.interpolate import RegularGridInterpolator
+from scipy.spatial.transform import Rotation
+
+from psf_gym.buffer import buffer, buffer_shapes, squared_edt
+from psf_gym.field import SafetyFunction
+from psf_gym.geometry import Box, Sphere
+from psf_gym.grid import VoxelGrid
+
+INFLATE = 0.15
+
+
+def scene(seed: int = 7) -> list:
+    """Five spheres and five rotated boxes inside the default workspace."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for n in range(10):
+        c = rng.uniform([-0.7, -0.7, 0.3], [0.7, 0.7, 1.7])
+        if n % 2 == 0:
+            out.append(Sphere(c, float(rng.uniform(0.06, 0.14))))
+        else:
+            rot = Rotation.random(random_state=seed + n).as_matrix()
+            out.append(Box(c, rng.uniform(0.04, 0.12, size=3), rot))
+    return out
+
+
+_P10: dict[str, float] = {}
+
+
+def _median(fn, repeats: int, key: str | None = None) -> float:
+    fn()
+    times = np.empty(repeats)
+    for n in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times[n] = time.perf_counter() - t0
+    if key is not None:
+        # The 10th percentile shows the uncontended time on a shared, noisy machine.
+        _P10[key] = float(np.percentile(times, 10))
+    return float(np.median(times))
+
+
+def _naive_rasterize(grid: VoxelGrid, shapes, inflate: float) -> np.ndarray:
+    centres = grid.points().reshape(-1, 3)
+    occ = np.zeros(len(centres), dtype=bool)
+    for s in shapes:
+        occ |= s.signed_distance(centres) <= inflate
+    return occ.reshape(grid.shape)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """Run the benchmark, print a table and return the figures (seconds, ratios)."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=200)
+    args = parser.parse_args(argv)
+    rep = args.repeats
+    grid = VoxelGrid()
+    shapes = scene()
+    rng = np.random.default_rng(0)
+    res: dict = {}
+
+    def timed(key: str, fn, repeats: int) -> None:
+        res[key] = _median(fn, repeats, key)
+
+    timed("rasterize_s", lambda: grid.rasterize(shapes, INFLATE), rep)
+    timed("rasterize_buffer_s", lambda: buffer_shapes(grid, shapes, INFLATE), rep)
+    timed("naive_rasterize_s", lambda: _naive_rasterize(grid, shapes, INFLATE),
+          max(rep // 20, 5))
+    assert np.array_equal(grid.rasterize(shapes, INFLATE), _naive_rasterize(grid, shapes, INFLATE))
+
+    occ = grid.rasterize(shapes) | grid.rasterize_points(
+        rng.uniform(grid.lower, grid.upper, (3000, 3)))
+    edt_rep = max(rep // 4, 10)
+    timed("edt_points_s", lambda: squared_edt(occ), edt_rep)
+    timed("scipy_edt_s", lambda: ndimage.distance_transform_edt(~occ), edt_rep)
+    timed("buffer_cells_s", lambda: buffer(occ, grid.spacing, INFLATE), edt_rep)
+    timed("buffer_points_s",
+          lambda: buffer(occ, grid.spacing, INFLATE, occupancy_kind="points"), edt_rep)
+    assert np.array_equal(np.sqrt(squared_edt(occ)), ndimage.distance_transform_edt(~occ))
+
+    free = buffer_shapes(grid, shapes, INFLATE)
+    h = np.where(free, rng.uniform(0.0, 1.0, grid.shape), 0.0)
+    psf = SafetyFunction(grid, h)
+    psf.update(h * 0.99, 0.01)
+    y_rand = rng.uniform(grid.lower, grid.upper, (1000, 3))
+    # Robot-like: 1000 samples in a 10 cm x 10 cm x 50 cm region (one arm's links).
+    y_clus = rng.uniform([0.1, -0.05, 0.3], [0.2, 0.05, 0.8], (1000, 3))
+    eval_rep = rep * 10
+    timed("evaluate_1000_s", lambda: psf.evaluate(y_rand), eval_rep)
+    timed("evaluate_1000_clustered_s", lambda: psf.evaluate(y_clus), eval_rep)
+    timed("query_1000_s", lambda: psf.query(y_rand), eval_rep)
+    clock = [0.01]
+
+    def advance() -> None:
+        clock[0] += 0.01
+        psf.update(h, clock[0])
+
+    timed("update_s", advance, rep)
+    threaded = SafetyFunction(grid, h)
+    threaded.parallel_min_points = 1
+    timed("evaluate_1000_threads_s", lambda: threaded.evaluate(y_rand), eval_rep)
+    axes = [grid.lower[a] + (np.arange(n) + 0.5) * grid.spacing for a, n in enumerate(grid.shape)]
+    rgi = RegularGridInterpolator(axes, h, bounds_error=False, fill_value=0.0)
+    timed("scipy_trilinear_1000_s", lambda: rgi(y_rand), max(rep, 20))
+
+    res["ratio_rasterize_vs_naive"] = res["naive_rasterize_s"] / res["rasterize_s"]
+    res["ratio_scipy_edt_vs_ours"] = res["scipy_edt_s"] / res["edt_points_s"]
+    res["ratio_trilinear_vs_evaluate"] = res["scipy_trilinear_1000_s"] / res["evaluate_1000_s"]
+
+    rows = [
+        ("rasterize 10 primitives (inflate 0.15 m)", "rasterize_s", ""),
+        ("  + border = buffer_shapes (analytic path)", "rasterize_buffer_s", "<= 2 ms"),
+        ("  naive: every shape on every cell (numpy)", "naive_rasterize_s", ""),
+        ("exact squared EDT, 100^3 (ours, numba)", "edt_points_s", "<= 20 ms"),
+        ("  scipy.ndimage.distance_transform_edt", "scipy_edt_s", ""),
+        ("buffer(occ, cells): EDT to cubes + border", "buffer_cells_s", ""),
+        ("buffer(occ, points): EDT to centres + border", "buffer_points_s", ""),
+        ("evaluate 1000 random points (1 thread)", "evaluate_1000_s", "<= 0.1 ms"),
+        ("evaluate 1000 clustered points", "evaluate_1000_clustered_s", ""),
+        ("query 1000 points (+ dh/dt)", "query_1000_s", ""),
+        ("evaluate 1000 random points, all threads", "evaluate_1000_threads_s", ""),
+        ("  scipy RegularGridInterpolator (values only)", "scipy_trilinear_1000_s", ""),
+        ("SafetyFunction.update (copy h, dh/dt field)", "update_s", ""),
+    ]
+    print(f"{'benchmark':48s} {'median':>12s} {'p10':>12s}  target")
+    for label, key, target in rows:
+        print(f"{label:48s} {res[key] * 1e3:9.3f} ms {_P10[key] * 1e3:9.3f} ms  {target}")
+    res["p10_s"] = dict(_P10)
+    print(f"ratios (same run): rasterize naive/ours {res['ratio_rasterize_vs_naive']:.1f}x, "
+          f"EDT scipy/ours {res['ratio_scipy_edt_vs_ours']:.2f}x, "
+          f"trilinear scipy/evaluate {res['ratio_trilinear_vs_evaluate']:.1f}x")
+    return res
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,167 @@
+"""Benchmark of psf_gym.poisson.solve on the default workspace with ~10 buffered obstacles.
+
+Scene: (-1, 1)^2 x (0, 2) m at 100^3 (``--grid 50`` for 50^3), 5 spheres + 5 boxes inflated by
+0.15 m, border cells not free. Figures (medians of many repeats, after compilation):
+
+* cold solve to 1e-6 relative residual: multigrid vs red-black SOR (the paper's, baseline);
+* warm update to 1e-4 after every obstacle moved 1 cm, from the previous 1e-6 solution;
+* the torch backend on the CPU at <= 50^3 (and at full size on CUDA when available).
+
+Run: ``python benchmarks/bench_poisson.py [--grid 50] [--repeats N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from psf_gym import poisson
+from psf_gym.poisson.hierarchy import invalidate_cache
+
+INFLATE = 0.15
+MOVE = 0.01
+
+
+def _shapes(seed: int = 7):
+    """Five spheres and five boxes as (kind, centre (3,), size) tuples [m]."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for n in range(10):
+        c = rng.uniform([-0.7, -0.7, 0.3], [0.7, 0.7, 1.7])
+        if n % 2 == 0:
+            out.append(("sphere", c, float(rng.uniform(0.06, 0.14))))
+        else:
+            out.append(("box", c, rng.uniform(0.04, 0.12, size=3)))
+    return out
+
+
+def _directions(seed: int = 11) -> np.ndarray:
+    d = np.random.default_rng(seed).normal(size=(10, 3))
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def free_mask(n: int, offset: float = 0.0) -> np.ndarray:
+    """Free mask of the scene with every obstacle moved by ``offset`` [m] along its direction.
+
+    Uses ``psf_gym.grid.VoxelGrid.rasterize`` when available, else an exact numpy fallback
+    (same rule: a cell is blocked iff its centre is within ``INFLATE`` of a shape).
+    """
+    shapes = [(k, c + offset * d, s) for (k, c, s), d in zip(_shapes(), _directions(), strict=True)]
+    try:
+        from psf_gym.geometry import Box, Sphere
+        from psf_gym.grid import VoxelGrid
+
+        grid = VoxelGrid((-1.0, -1.0, 0.0), (1.0, 1.0, 2.0), (n, n, n))
+        prims = [Sphere(c, s) if k == "sphere" else Box(c, s) for k, c, s in shapes]
+        occ = grid.rasterize(prims, inflate=INFLATE)
+    except ImportError:
+        occ = _fallback_occupancy(n, shapes)
+    free = ~occ
+    free[[0, -1], :, :] = False
+    free[:, [0, -1], :] = False
+    free[:, :, [0, -1]] = False
+    return free
+
+
+def _fallback_occupancy(n: int, shapes) -> np.ndarray:
+    s = 2.0 / n
+    ax = -1.0 + (np.arange(n) + 0.5) * s
+    p = np.stack(np.meshgrid(ax, ax, ax + 1.0, indexing="ij"), axis=-1)
+    occ = np.zeros((n, n, n), dtype=bool)
+    for kind, c, size in shapes:
+        if kind == "sphere":
+            sd = np.linalg.norm(p - c, axis=-1) - size
+        else:
+            q = np.abs(p - c) - size
+            sd = np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+        occ |= sd <= INFLATE
+    return occ
+
+
+def _median_ms(fn, repeats: int) -> tuple[float, object]:
+    out = fn()  # compile / warm caches
+    times = []
+    for _ in range(repeats):
+        # Every timed solve rebuilds the multigrid hierarchy, as after a real obstacle move.
+        invalidate_cache()
+        t = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t)
+    return 1e3 * float(np.median(times)), out
+
+
+def main(grid: int = 100, repeats: int = 21, threads: int | None = None) -> dict:
+    """Run the benchmark; print a table and return the figures [ms] and iteration counts.
+
+    Args:
+        grid: Cells per axis.
+        repeats: Timed repeats of the fast cases (SOR and torch use a quarter, at least 3).
+        threads: numba threads (default: numba's default, the core count).
+    """
+    import numba
+
+    if threads is not None:
+        numba.set_num_threads(threads)
+    spacing = 2.0 / grid
+    free0, free1 = free_mask(grid), free_mask(grid, MOVE)
+    changed = int(np.count_nonzero(free0 != free1))
+    ref = poisson.solve(free0, spacing, tol=1e-6)
+    res: dict = {"grid": grid, "free_cells": int(free0.sum()), "changed_cells": changed,
+                 "threads": numba.get_num_threads()}
+
+    slow = max(3, repeats // 4)
+
+    def run(key, reps=repeats, **kw):
+        ms, out = _median_ms(lambda: poisson.solve(**kw), reps)
+        res[key + "_ms"] = ms
+        res[key + "_iterations"] = out.iterations
+        res[key + "_residual"] = out.residual
+        return ms
+
+    run("cold_multigrid", free=free0, spacing=spacing, tol=1e-6)
+    run("cold_sor", slow, free=free0, spacing=spacing, tol=1e-6, method="sor")
+    run("warm_multigrid", free=free1, spacing=spacing, tol=1e-4, initial=ref.h)
+    run("warm_sor", slow, free=free1, spacing=spacing, tol=1e-4, initial=ref.h, method="sor")
+    # torch's whole-grid red-black SOR is a GPU method: on the CPU it is timed at <= 50^3.
+    nt = min(grid, 50)
+    free_t = free0 if nt == grid else free_mask(nt)
+    run(f"cold_torch_cpu_{nt}", 3, free=free_t, spacing=2.0 / nt, tol=1e-6, method="torch",
+        device="cpu")
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            run("cold_torch_cuda", free=free0, spacing=spacing, tol=1e-6, method="torch",
+                device="cuda")
+            run("warm_torch_cuda", free=free1, spacing=spacing, tol=1e-4, initial=ref.h,
+                method="torch", device="cuda")
+    except ImportError:
+        pass
+    res["cold_speedup_vs_sor"] = res["cold_sor_ms"] / res["cold_multigrid_ms"]
+    res["warm_speedup_vs_sor"] = res["warm_sor_ms"] / res["warm_multigrid_ms"]
+    _print(res, repeats)
+    return res
+
+
+def _print(res: dict, repeats: int) -> None:
+    n = res["grid"]
+    print(f"Poisson solve, {n}^3 grid, {res['free_cells']} free cells, {res['threads']} threads, "
+          f"{res['changed_cells']} cells change on a 1 cm move; "
+          f"median of {repeats} (SOR/torch: fewer)")
+    print(f"{'case':<22}{'median [ms]':>12}{'iters':>8}{'residual':>11}")
+    for key in [k[:-3] for k in res if k.endswith("_ms")]:
+        print(f"{key:<22}{res[key + '_ms']:>12.2f}{res[key + '_iterations']:>8d}"
+              f"{res[key + '_residual']:>11.1e}")
+    print(f"cold: multigrid is {res['cold_speedup_vs_sor']:.1f}x faster than red-black SOR; "
+          f"warm: {res['warm_speedup_vs_sor']:.1f}x")
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--grid", type=int, default=100, help="cells per axis (default 100)")
+    ap.add_argument("--repeats", type=int, default=21, help="timed repeats per case")
+    ap.add_argument("--threads", type=int, default=None, help="numba threads")
+    args = ap.parse_args()
+    main(args.grid, args.repeats, args.threads)

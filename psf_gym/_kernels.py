@@ -1,0 +1,283 @@
+"""Numba kernels for the signed distance of the geometry primitives.
+
+Every shape is packed into a flat float64 parameter vector and a kind code so that one
+compiled kernel serves all shapes, both for point batches and for rasterizing a block of
+grid cells. Layouts (rotation matrices row-major):
+
+* ``SPHERE``:   ``[cx, cy, cz, r]``
+* ``BOX``:      ``[cx, cy, cz, R(9), hx, hy, hz]``
+* ``CAPSULE``:  ``[p0(3), p1(3), r]``
+* ``CYLINDER``: ``[cx, cy, cz, R(9), r, half_height]``
+* ``MESH``:     ``[F, planes(F*4: nx, ny, nz, d), triangles(F*9)]`` with ``n.x + d <= 0`` inside.
+
+``fastmath`` stays off: rasterization decides ``sd <= inflate`` and must be reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+
+SPHERE, BOX, CAPSULE, CYLINDER, MESH = 0, 1, 2, 3, 4
+_GUARD = 1e-9
+
+
+@nb.njit(cache=True)
+def _tri_dist2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+    # Ericson, Real-Time Collision Detection, 5.1.5: closest point by Voronoi region.
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = cx - ax, cy - ay, cz - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        return apx * apx + apy * apy + apz * apz
+    bpx, bpy, bpz = px - bx, py - by, pz - bz
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    if d3 >= 0.0 and d4 <= d3:
+        return bpx * bpx + bpy * bpy + bpz * bpz
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3)
+        qx, qy, qz = apx - v * abx, apy - v * aby, apz - v * abz
+        return qx * qx + qy * qy + qz * qz
+    cpx, cpy, cpz = px - cx, py - cy, pz - cz
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
+    if d6 >= 0.0 and d5 <= d6:
+        return cpx * cpx + cpy * cpy + cpz * cpz
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6)
+        qx, qy, qz = apx - w * acx, apy - w * acy, apz - w * acz
+        return qx * qx + qy * qy + qz * qz
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        qx = bpx - w * (cx - bx)
+        qy = bpy - w * (cy - by)
+        qz = bpz - w * (cz - bz)
+        return qx * qx + qy * qy + qz * qz
+    denom = 1.0 / (va + vb + vc)
+    v = vb * denom
+    w = vc * denom
+    qx = apx - abx * v - acx * w
+    qy = apy - aby * v - acy * w
+    qz = apz - abz * v - acz * w
+    return qx * qx + qy * qy + qz * qz
+
+
+@nb.njit(cache=True)
+def _local(prm, x, y, z):
+    dx, dy, dz = x - prm[0], y - prm[1], z - prm[2]
+    # q = R^T d with R stored row-major at prm[3:12].
+    qx = prm[3] * dx + prm[6] * dy + prm[9] * dz
+    qy = prm[4] * dx + prm[7] * dy + prm[10] * dz
+    qz = prm[5] * dx + prm[8] * dy + prm[11] * dz
+    return qx, qy, qz
+
+
+@nb.njit(cache=True)
+def _sd_sphere(prm, x, y, z):
+    dx, dy, dz = x - prm[0], y - prm[1], z - prm[2]
+    return math.sqrt(dx * dx + dy * dy + dz * dz) - prm[3]
+
+
+@nb.njit(cache=True)
+def _sd_box(prm, x, y, z):
+    qx, qy, qz = _local(prm, x, y, z)
+    ex = abs(qx) - prm[12]
+    ey = abs(qy) - prm[13]
+    ez = abs(qz) - prm[14]
+    ox, oy, oz = max(ex, 0.0), max(ey, 0.0), max(ez, 0.0)
+    return math.sqrt(ox * ox + oy * oy + oz * oz) + min(max(ex, max(ey, ez)), 0.0)
+
+
+@nb.njit(cache=True)
+def _sd_capsule(prm, x, y, z):
+    ux, uy, uz = prm[3] - prm[0], prm[4] - prm[1], prm[5] - prm[2]
+    wx, wy, wz = x - prm[0], y - prm[1], z - prm[2]
+    uu = ux * ux + uy * uy + uz * uz
+    lam = 0.0
+    if uu > 0.0:
+        lam = min(max((ux * wx + uy * wy + uz * wz) / uu, 0.0), 1.0)
+    dx, dy, dz = wx - lam * ux, wy - lam * uy, wz - lam * uz
+    return math.sqrt(dx * dx + dy * dy + dz * dz) - prm[6]
+
+
+@nb.njit(cache=True)
+def _sd_cylinder(prm, x, y, z):
+    qx, qy, qz = _local(prm, x, y, z)
+    er = math.sqrt(qx * qx + qy * qy) - prm[12]
+    ez = abs(qz) - prm[13]
+    orr, oz = max(er, 0.0), max(ez, 0.0)
+    return math.sqrt(orr * orr + oz * oz) + min(max(er, ez), 0.0)
+
+
+@nb.njit(cache=True)
+def _sd_mesh(prm, x, y, z):
+    nf = int(prm[0])
+    best_plane = -1e300
+    for f in range(nf):
+        o = 1 + 4 * f
+        val = prm[o] * x + prm[o + 1] * y + prm[o + 2] * z + prm[o + 3]
+        best_plane = max(best_plane, val)
+    if best_plane <= 0.0:
+        return best_plane
+    # Outside: the closest hull point lies on a face whose plane the point is in front of.
+    best = 1e300
+    t0 = 1 + 4 * nf
+    for f in range(nf):
+        o = 1 + 4 * f
+        if prm[o] * x + prm[o + 1] * y + prm[o + 2] * z + prm[o + 3] <= 0.0:
+            continue
+        t = t0 + 9 * f
+        d2 = _tri_dist2(x, y, z, prm[t], prm[t + 1], prm[t + 2], prm[t + 3], prm[t + 4],
+                        prm[t + 5], prm[t + 6], prm[t + 7], prm[t + 8])
+        best = min(best, d2)
+    return math.sqrt(best)
+
+
+@nb.njit(cache=True)
+def sd_point(kind, prm, x, y, z):
+    """Signed distance [m] from (x, y, z) to the packed shape (negative inside).
+
+    Hot loops dispatch with this if-chain on a loop-invariant ``kind``; each branch is a
+    small function that LLVM inlines (numba IR inlining of the whole chain compiles slowly).
+    """
+    if kind == SPHERE:
+        return _sd_sphere(prm, x, y, z)
+    if kind == BOX:
+        return _sd_box(prm, x, y, z)
+    if kind == CAPSULE:
+        return _sd_capsule(prm, x, y, z)
+    if kind == CYLINDER:
+        return _sd_cylinder(prm, x, y, z)
+    return _sd_mesh(prm, x, y, z)
+
+
+@nb.njit(cache=True)
+def sd_points(kind, prm, pts, out):
+    """Fill ``out[n]`` with the signed distance of ``pts[n]`` (N, 3)."""
+    for n in range(pts.shape[0]):
+        x, y, z = pts[n, 0], pts[n, 1], pts[n, 2]
+        if kind == SPHERE:
+            out[n] = _sd_sphere(prm, x, y, z)
+        elif kind == BOX:
+            out[n] = _sd_box(prm, x, y, z)
+        elif kind == CAPSULE:
+            out[n] = _sd_capsule(prm, x, y, z)
+        elif kind == CYLINDER:
+            out[n] = _sd_cylinder(prm, x, y, z)
+        else:
+            out[n] = _sd_mesh(prm, x, y, z)
+
+
+@nb.njit(cache=True)
+def _trace(kind, p, x, y, z0, dz, k, k_end, direction, inflate, inv_spacing):
+    """First k from ``k`` towards ``k_end`` (exclusive) with sd <= inflate, or ``k_end``.
+
+    Sphere tracing: the signed distance is 1-Lipschitz, so a cell at ``d > 0`` above
+    ``inflate`` rules out every cell closer than ``d`` along the row. ``_GUARD`` [m] keeps
+    the skipped cells strictly on the same side despite rounding.
+    """
+    while k != k_end:
+        z = z0 + k * dz
+        if kind == SPHERE:
+            d = _sd_sphere(p, x, y, z)
+        elif kind == BOX:
+            d = _sd_box(p, x, y, z)
+        elif kind == CAPSULE:
+            d = _sd_capsule(p, x, y, z)
+        elif kind == CYLINDER:
+            d = _sd_cylinder(p, x, y, z)
+        else:
+            d = _sd_mesh(p, x, y, z)
+        d -= inflate
+        if d <= 0.0:
+            return k
+        step = 1
+        span = (d - _GUARD) * inv_spacing
+        if span > 1.0:
+            step = math.ceil(span)
+        k = min(k + step, k_end) if direction > 0 else max(k - step, k_end)
+    return k_end
+
+
+@nb.njit(cache=True)
+def _slab(occ, i, lower, spacing, kinds, offsets, prm, blocks, balls, inflate):
+    """Rasterize every shape on the slab ``occ[i]`` (see :func:`rasterize_shapes`)."""
+    inv = 1.0 / spacing
+    z0 = lower[2] + 0.5 * spacing
+    x = lower[0] + (i + 0.5) * spacing
+    for s in range(kinds.shape[0]):
+        if i < blocks[s, 0] or i >= blocks[s, 3]:
+            continue
+        kind = kinds[s]
+        p = prm[offsets[s]:offsets[s + 1]]
+        cx, cy, cz = balls[s, 0], balls[s, 1], balls[s, 2]
+        big = balls[s, 3] + inflate
+        for j in range(blocks[s, 1], blocks[s, 4]):
+            y = lower[1] + (j + 0.5) * spacing
+            rho2 = (x - cx) * (x - cx) + (y - cy) * (y - cy)
+            if rho2 > big * big:
+                continue
+            half = math.sqrt(big * big - rho2)
+            # One spare cell each side absorbs rounding; the trace decides exactly.
+            k0 = max(blocks[s, 2], math.floor((cz - half - z0) * inv) - 1)
+            k1 = min(blocks[s, 5], math.ceil((cz + half - z0) * inv) + 2)
+            if k1 <= k0:
+                continue
+            first = _trace(kind, p, x, y, z0, spacing, k0, k1, 1, inflate, inv)
+            if first == k1:
+                continue
+            last = _trace(kind, p, x, y, z0, spacing, k1 - 1, first, -1, inflate, inv)
+            for k in range(first, last + 1):
+                occ[i, j, k] = True
+
+
+@nb.njit(cache=True)
+def rasterize_shapes(occ, lower, spacing, kinds, offsets, prm, blocks, balls, inflate):
+    """Set ``occ[i,j,k] = True`` where a cell centre is within ``inflate`` [m] of a shape.
+
+    Shape ``s`` has kind ``kinds[s]``, parameters ``prm[offsets[s]:offsets[s+1]]`` and is
+    evaluated only on the index block ``blocks[s, :3] <= (i, j, k) < blocks[s, 3:]``.
+    ``balls[s] = (cx, cy, cz, R)`` contains the shape, so a row is only traced where it
+    crosses the ball grown by ``inflate`` (elsewhere sd >= |p - c| - R > inflate). Every
+    shape is convex, so its inflated sublevel set meets a row in one interval: the row is
+    traced from both ends and the cells between are filled without evaluation.
+    """
+    for i in range(blocks[:, 0].min(), blocks[:, 3].max()):
+        _slab(occ, i, lower, spacing, kinds, offsets, prm, blocks, balls, inflate)
+
+
+@nb.njit(cache=True, parallel=True)
+def rasterize_shapes_parallel(occ, lower, spacing, kinds, offsets, prm, blocks, balls, inflate):
+    """:func:`rasterize_shapes` on all threads; each owns whole i-slabs (no shared writes)."""
+    for i in nb.prange(blocks[:, 0].min(), blocks[:, 3].max()):
+        _slab(occ, i, lower, spacing, kinds, offsets, prm, blocks, balls, inflate)
+
+
+@nb.njit(cache=True)
+def rasterize_cloud(occ, lower, spacing, pts, inflate):
+    """Mark cells whose centre lies within ``inflate`` [m] of some point of ``pts`` (N, 3)."""
+    nx, ny, nz = occ.shape
+    r2 = inflate * inflate
+    for n in range(pts.shape[0]):
+        px, py, pz = pts[n, 0], pts[n, 1], pts[n, 2]
+        i0 = max(math.ceil((px - inflate - lower[0]) / spacing - 0.5) - 1, 0)
+        i1 = min(math.floor((px + inflate - lower[0]) / spacing - 0.5) + 2, nx)
+        j0 = max(math.ceil((py - inflate - lower[1]) / spacing - 0.5) - 1, 0)
+        j1 = min(math.floor((py + inflate - lower[1]) / spacing - 0.5) + 2, ny)
+        k0 = max(math.ceil((pz - inflate - lower[2]) / spacing - 0.5) - 1, 0)
+        k1 = min(math.floor((pz + inflate - lower[2]) / spacing - 0.5) + 2, nz)
+        for i in range(i0, i1):
+            dx = lower[0] + (i + 0.5) * spacing - px
+            for j in range(j0, j1):
+                dy = lower[1] + (j + 0.5) * spacing - py
+                for k in range(k0, k1):
+                    dz = lower[2] + (k + 0.5) * spacing - pz
+                    if dx * dx + dy * dy + dz * dz <= r2:
+                        occ[i, j, k] = True

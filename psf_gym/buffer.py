@@ -1,0 +1,382 @@
+"""Exact ε-buffering on voxels: the Pontryagin difference ``C ⊖ B_r`` of the free space.
+
+The obstacle distance of every cell centre comes from an exact separable Euclidean
+distance transform (Felzenszwalb & Huttenlocher, "Distance Transforms of Sampled
+Functions", 2012): one lower envelope of parabolas per grid line and axis, compiled with
+numba and parallel over lines. Two obstacle models:
+
+* ``occupancy_kind="cells"``: each occupied cell is a solid cube. The distance is the exact
+  Euclidean distance from the free centre to the union of cubes, at the cost of the point
+  transform: per axis the cube gap is ``max(|Δ| - 1/2, 0)`` cells, and on integer ``Δ`` that
+  equals ``min(δ0(Δ), (Δ - 1/2)², (Δ + 1/2)²)``, so each 1D pass takes the minimum of the
+  input and the envelope queried half a cell to either side.
+* ``occupancy_kind="points"``: the obstacles are the occupied cells' centres (this is
+  :func:`scipy.ndimage.distance_transform_edt` of the complement).
+
+A border face counts as an obstacle plane lying on that face of the grid box.
+
+Guarantee (tested in ``tests/test_buffer.py``): :class:`psf_gym.field.SafetyFunction`
+interpolates with a quadratic B-spline whose weights are nonnegative and vanish outside the
+cells with centres within 1.5 cells per axis, so a positive value at ``y`` requires a free
+cell centre ``c`` with ``|y - c| < discretization_margin(spacing) = 1.5·√3·spacing``. If every
+free centre is ``>= r + margin`` from every obstacle, then ``dist(y, obstacle) >= r``
+(triangle inequality). Hence buffer with ``safety_radius(r, spacing)``:
+``buffer(occ, s, safety_radius(r, s))`` for voxel data (``"cells"`` covers any obstacle
+inside an occupied cell, e.g. ``grid.rasterize_points(cloud)``), or for shapes
+:func:`buffer_shapes` which rasterizes with ``inflate = safety_radius(r, s)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numba as nb
+import numpy as np
+
+from psf_gym.errors import (
+    EmptyFreeSpaceError,
+    InvalidInputError,
+    InvalidParameterError,
+    UnknownOptionError,
+    check_finite,
+)
+from psf_gym.field import FOOTPRINT_CELLS
+from psf_gym.geometry import Shape
+
+__all__ = [
+    "buffer",
+    "buffer_shapes",
+    "discretization_margin",
+    "distance_transform",
+    "safety_radius",
+    "squared_edt",
+]
+
+_KINDS = ("cells", "points")
+
+
+def discretization_margin(spacing: float) -> float:
+    """Radius [m] of the SafetyFunction interpolation footprint: ``1.5·√3·spacing``."""
+    s = _spacing(spacing)
+    return FOOTPRINT_CELLS * s
+
+
+def safety_radius(coverage_radius: float, spacing: float) -> float:
+    """Buffer radius [m] that certifies clearance ``coverage_radius`` [m] >= 0 off the grid."""
+    r = float(check_finite("coverage_radius", coverage_radius, shape=()))
+    if r < 0.0:
+        raise InvalidParameterError(f"coverage_radius must be >= 0 [m], got {r}")
+    return r + discretization_margin(spacing)
+
+
+def _spacing(spacing) -> float:
+    s = float(check_finite("spacing", spacing, shape=()))
+    if s <= 0.0:
+        raise InvalidParameterError(f"spacing must be > 0 [m], got {s}")
+    return s
+
+
+@nb.njit(cache=True)
+def _line(f, out, v, z, cells):
+    """1D min-convolution of ``f`` with ``x^2`` (points) or the cube gap kernel (cells).
+
+    Builds the lower envelope of the parabolas ``f[q] + (x - q)^2`` over finite ``f``
+    (vertices ``v``, boundaries ``z``) and reads it at ``p`` or at ``p -/+ 1/2``. Inputs are
+    integers or quarter-integers, so every output is exact in float64.
+    """
+    n = f.shape[0]
+    k = -1
+    for q in range(n):
+        fq = f[q]
+        if fq == np.inf:
+            continue
+        aq = fq + q * q
+        s = -np.inf
+        while k >= 0:
+            p = v[k]
+            num = aq - (f[p] + p * p)
+            den = 2.0 * (q - p)
+            # Pop while the new parabola's intersection s = num / den lies left of z[k];
+            # compared as num <= den * z[k] (den > 0) so the division runs once per push.
+            if num > den * z[k]:
+                s = num / den
+                break
+            k -= 1
+        k += 1
+        v[k] = q
+        z[k] = s
+        z[k + 1] = np.inf
+    if k < 0:
+        out[:] = np.inf
+        return
+    if not cells:
+        j = 0
+        for p in range(n):
+            while z[j + 1] < p:
+                j += 1
+            e = p - v[j]
+            out[p] = e * e + f[v[j]]
+        return
+    jl = 0
+    jr = 0
+    for p in range(n):
+        xl, xr = p - 0.5, p + 0.5
+        while z[jl + 1] < xl:
+            jl += 1
+        while z[jr + 1] < xr:
+            jr += 1
+        el, er = xl - v[jl], xr - v[jr]
+        out[p] = min(f[p], min(el * el + f[v[jl]], er * er + f[v[jr]]))
+
+
+@nb.njit(cache=True)
+def _pass_x(occ, d, j, cells):
+    # Nearest occupied index along x by two sweeps on the 0/inf input, vectorized along the
+    # contiguous z so the strided axis costs nothing extra.
+    nx, _, nz = occ.shape
+    far = 1 << 40
+    last = np.full(nz, -far)
+    for i in range(nx):
+        for k in range(nz):
+            if occ[i, j, k]:
+                last[k] = i
+            d[i, j, k] = i - last[k]
+    last[:] = far
+    for i in range(nx - 1, -1, -1):
+        for k in range(nz):
+            if occ[i, j, k]:
+                last[k] = i
+            g = min(d[i, j, k], last[k] - i)
+            if g >= far // 2:
+                d[i, j, k] = np.inf
+            elif cells and g > 0:
+                d[i, j, k] = (g - 0.5) * (g - 0.5)
+            else:
+                d[i, j, k] = g * g
+
+
+@nb.njit(cache=True)
+def _pass_yz(d, i, cells):
+    # y: transpose the (ny, nz) slab (fits in L2) so every line is contiguous; z: in place.
+    _, ny, nz = d.shape
+    buf = np.empty((nz, ny))
+    out = np.empty(max(ny, nz))
+    v, z = np.empty(max(ny, nz), np.int64), np.empty(max(ny, nz) + 1)
+    for j in range(ny):
+        for k in range(nz):
+            buf[k, j] = d[i, j, k]
+    for k in range(nz):
+        _line(buf[k], out[:ny], v, z, cells)
+        buf[k, :] = out[:ny]
+    for j in range(ny):
+        for k in range(nz):
+            d[i, j, k] = buf[k, j]
+    for j in range(ny):
+        _line(d[i, j], out[:nz], v, z, cells)
+        d[i, j, :] = out[:nz]
+
+
+@nb.njit(cache=True, parallel=True)
+def _edt(occ, cells):
+    """Squared distance in cells^2 from each centre to the nearest occupied centre/cube."""
+    nx, ny, nz = occ.shape
+    d = np.empty((nx, ny, nz))
+    for j in nb.prange(ny):
+        _pass_x(occ, d, j, cells)
+    for i in nb.prange(nx):
+        _pass_yz(d, i, cells)
+    return d
+
+
+@nb.njit(cache=True, inline="always")
+def _face_sq(best, i, n, lo, hi):
+    if lo:
+        best = min(best, (i + 0.5) * (i + 0.5))
+    if hi:
+        g = n - 0.5 - i
+        best = min(best, g * g)
+    return best
+
+
+@nb.njit(cache=True, parallel=True)
+def _clearance_sq(d, faces):
+    """Min of ``d`` and the squared border distances (cells^2) of the faces enabled in ``faces``."""
+    nx, ny, nz = d.shape
+    for i in nb.prange(nx):
+        bi = _face_sq(np.inf, i, nx, faces[0], faces[1])
+        for j in range(ny):
+            bj = _face_sq(bi, j, ny, faces[2], faces[3])
+            for k in range(nz):
+                d[i, j, k] = min(d[i, j, k], _face_sq(bj, k, nz, faces[4], faces[5]))
+    return d
+
+
+@nb.njit(cache=True)
+def _clear_layers(free, lo, hi):
+    """Set the first ``lo[a]`` and last ``hi[a]`` layers of ``free`` along each axis False."""
+    nx, ny, nz = free.shape
+    for i in range(nx):
+        edge_i = i < lo[0] or i >= nx - hi[0]
+        for j in range(ny):
+            if edge_i or j < lo[1] or j >= ny - hi[1]:
+                free[i, j, :] = False
+                continue
+            for k in range(min(lo[2], nz)):
+                free[i, j, k] = False
+            for k in range(max(nz - hi[2], 0), nz):
+                free[i, j, k] = False
+
+
+@nb.njit(cache=True)
+def _threshold(d, faces, spacing, radius, free):
+    """free = clearance >= radius [m] (border planes included); returns max clearance^2.
+
+    The clearance is formed as ``sqrt(c) * spacing`` exactly as in :func:`distance_transform`
+    so both agree bit for bit.
+    """
+    nx, ny, nz = d.shape
+    best = 0.0
+    for i in range(nx):
+        bi = _face_sq(np.inf, i, nx, faces[0], faces[1])
+        for j in range(ny):
+            bj = _face_sq(bi, j, ny, faces[2], faces[3])
+            for k in range(nz):
+                c = min(d[i, j, k], _face_sq(bj, k, nz, faces[4], faces[5]))
+                free[i, j, k] = math.sqrt(c) * spacing >= radius
+                best = max(best, c)
+    return best
+
+
+def _occupancy(occupancy) -> np.ndarray:
+    occ = np.asarray(occupancy)
+    if occ.dtype != np.bool_:
+        raise InvalidInputError(f"occupancy must be a bool array, got dtype {occ.dtype}")
+    if occ.ndim != 3 or 0 in occ.shape:
+        raise InvalidInputError(f"occupancy must be a non-empty 3-D grid, got shape {occ.shape}")
+    return np.ascontiguousarray(occ)
+
+
+def _faces(border) -> np.ndarray:
+    if isinstance(border, bool | np.bool_):
+        return np.full(6, bool(border))
+    faces = tuple(border) if isinstance(border, Sequence | np.ndarray) else ()
+    if len(faces) != 6 or not all(isinstance(b, bool | np.bool_) for b in faces):
+        raise InvalidParameterError(
+            f"border must be a bool or 6 bools (-x, +x, -y, +y, -z, +z), got {border!r}"
+        )
+    return np.array(faces, dtype=np.bool_)
+
+
+def squared_edt(occupancy) -> np.ndarray:
+    """Exact squared distance [cells^2] from each cell centre to the nearest occupied centre.
+
+    Equals ``scipy.ndimage.distance_transform_edt(~occupancy) ** 2`` exactly (inf if nothing
+    is occupied).
+
+    Args:
+        occupancy: (nx, ny, nz) bool.
+    """
+    return _edt(_occupancy(occupancy), False)
+
+
+def distance_transform(occupancy, spacing: float, *, occupancy_kind: str = "cells",
+                       border=False) -> np.ndarray:
+    """Euclidean distance [m] from each cell centre to the nearest obstacle.
+
+    Args:
+        occupancy: (nx, ny, nz) bool, True = occupied.
+        spacing: Cell size [m].
+        occupancy_kind: ``"cells"`` (occupied cells are solid cubes) or ``"points"``
+            (obstacles are the occupied centres).
+        border: True/False or 6 bools (-x, +x, -y, +y, -z, +z): grid faces that are obstacles.
+
+    Returns:
+        (nx, ny, nz) float64 distances [m]; ``inf`` where no obstacle exists.
+    """
+    occ = _occupancy(occupancy)
+    s = _spacing(spacing)
+    if occupancy_kind not in _KINDS:
+        raise UnknownOptionError("occupancy_kind", occupancy_kind, _KINDS)
+    sq = _clearance_sq(_edt(occ, occupancy_kind == "cells"), _faces(border))
+    return np.sqrt(sq) * s
+
+
+def _radius(radius) -> float:
+    r = float(check_finite("radius", radius, shape=()))
+    if r <= 0.0:
+        raise InvalidParameterError(f"radius must be > 0 [m], got {r}")
+    return r
+
+
+def buffer(occupancy, spacing: float, radius: float, *, border=True,
+           occupancy_kind: str = "cells") -> np.ndarray:
+    """Free cells of ``C ⊖ B_radius``: centres at distance >= ``radius`` from every obstacle.
+
+    Args:
+        occupancy: (nx, ny, nz) bool, True = occupied.
+        spacing: Cell size [m].
+        radius: Buffer radius [m] > 0, e.g. ``safety_radius(r, spacing)``.
+        border: True (default: every grid face is an obstacle), False, or 6 bools
+            (-x, +x, -y, +y, -z, +z).
+        occupancy_kind: ``"cells"`` (cubes, default) or ``"points"`` (centres).
+
+    Returns:
+        (nx, ny, nz) bool free mask.
+
+    Raises:
+        EmptyFreeSpaceError: If no cell stays free; the message gives the largest radius
+            that would leave one.
+    """
+    r = _radius(radius)
+    occ = _occupancy(occupancy)
+    sp = _spacing(spacing)
+    if occupancy_kind not in _KINDS:
+        raise UnknownOptionError("occupancy_kind", occupancy_kind, _KINDS)
+    free = np.empty(occ.shape, dtype=np.bool_)
+    # One fused pass: border planes, threshold and the largest clearance.
+    best = _threshold(_edt(occ, occupancy_kind == "cells"), _faces(border), sp, r, free)
+    if not free.any():
+        raise EmptyFreeSpaceError(
+            f"buffer radius {r:.6g} m leaves no free cell; the largest radius that "
+            f"leaves one free is {np.sqrt(best) * sp:.6g} m"
+        )
+    return free
+
+
+def buffer_shapes(grid, shapes, radius: float, *, border=True) -> np.ndarray:
+    """Analytic buffer of primitive shapes: free iff every shape is > ``radius`` [m] away.
+
+    Rasterizes with ``inflate=radius`` (exact signed distances, no transform) and applies
+    the border planes.
+
+    Args:
+        grid: The :class:`~psf_gym.grid.VoxelGrid`.
+        shapes: Shapes (see :meth:`~psf_gym.grid.VoxelGrid.rasterize`).
+        radius: Buffer radius [m] > 0, e.g. ``safety_radius(r, grid.spacing)``.
+        border: As in :func:`buffer`.
+
+    Returns:
+        (nx, ny, nz) bool free mask.
+    """
+    r = _radius(radius)
+    free = grid.rasterize(shapes, inflate=r)
+    np.logical_not(free, out=free)
+    faces = _faces(border)
+    # Centre i lies (i + 0.5) * spacing from the low face, as in distance_transform.
+    layers = np.array([np.count_nonzero((np.arange(n) + 0.5) * grid.spacing < r)
+                       for n in grid.shape], dtype=np.int64)
+    _clear_layers(free, np.where(faces[0::2], layers, 0), np.where(faces[1::2], layers, 0))
+    if not free.any():
+        # Error path only: the exact clearance of every centre names the largest radius.
+        centres = grid.points().reshape(-1, 3)
+        clear = np.full(len(centres), np.inf)
+        for shape in [shapes] if isinstance(shapes, Shape) else shapes:
+            clear = np.minimum(clear, shape.signed_distance(centres))
+        walls = np.stack([centres - grid.lower, grid.upper - centres], axis=2)
+        clear = np.minimum(clear, np.where(faces.reshape(3, 2), walls, np.inf).min(axis=(1, 2)))
+        raise EmptyFreeSpaceError(
+            f"buffer radius {r:.6g} m leaves no free cell; every cell centre is within "
+            f"{float(clear.max()):.6g} m of an obstacle or enabled border, so use a smaller radius"
+        )
+    return free

@@ -1,0 +1,223 @@
+"""Fair random scenes: rejection sampling with exact MuJoCo distance checks.
+
+A scene is generated from the env's ``np_random`` only, in this order:
+
+1. **Goal.** Sample a goal (:meth:`ReachTask.sample_goal`) and solve IK to it; accept when the
+   error is < 5 mm and the witness configuration ``q_goal`` keeps ``witness_clearance`` from the
+   table. ``q_goal`` proves the goal is reachable by a collision-free configuration.
+2. **Static obstacles** (boxes, spheres), each kept only if, by ``mj_geomDistance``: it is
+   ``>= start_clearance`` from the FR3 body at ``q_home`` (fr3_link0 excluded), ``>=
+   witness_clearance`` from the body at ``q_goal``, ``>= goal_margin`` from the goal point and
+   outside the base keep-out cylinder (radius ``keepout_static[0]``, height
+   ``keepout_static[1]``).
+3. **Moving spheres and the arm**, each kept only if at ``t = 0`` it is ``>= start_clearance``
+   from the FR3 at ``q_home`` and, on the whole path sampled every ``check_dt`` over
+   ``[0, horizon]`` (padded by speed bound x check_dt / 2, so the guarantee also holds between
+   samples), it stays outside the moving keep-out cylinder ``keepout_moving`` (the region around
+   the base where only joints 1–2 act and no control can evade, paper end of §IV.C), ``>=
+   goal_margin`` from the goal and above the table; the arm's ball must also come within 0.8 m
+   of the FR3's shoulder (it is driven into the workspace).
+
+The table is exempt from ``start_clearance``: the FR3 stands on it (fr3_link1 is 0.14 m above
+it at every joint-1 angle). The witness ``q_goal`` is checked against static obstacles only:
+moving ones may pass through it, which is what the policy (and the filter) must handle.
+Candidates that fail are resampled (``tries`` per slot; a slot whose candidates all fail stays
+empty, which the default ranges make rare).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+from psf_gym.envs import obstacles as obs
+from psf_gym.envs import scene
+from psf_gym.envs.distance import geom_set_distance
+from psf_gym.envs.task import SHOULDER, ReachTask, solve_ik
+from psf_gym.errors import PSFError
+
+
+class SceneGenerationError(PSFError, RuntimeError):
+    """No scene satisfying the fairness constraints was found within the attempt budget."""
+
+
+@dataclass(frozen=True)
+class GenerationConfig:
+    """Scene randomization and fairness parameters (lengths [m], times [s], speeds [m/s])."""
+
+    n_static: tuple[int, int] = (4, 8)  # inclusive range of static obstacles
+    n_moving: int = 0
+    with_arm: bool = False
+    speed: float = 0.3  # bound on every moving obstacle point's speed
+    start_clearance: float = 0.25
+    goal_margin: float = 0.2
+    # >= the buffer of the paper's filter (eps 0.1 at 2 cm: ~0.16 m), so goals stay reachable
+    witness_clearance: float = 0.2
+    keepout_static: tuple[float, float] = (0.3, 0.6)  # (radius, height)
+    keepout_moving: tuple[float, float] = (0.4, 0.75)
+    horizon: float = 30.0
+    check_dt: float = 0.05
+    tries: int = 40
+
+
+class GeneratedScene(NamedTuple):
+    """A fair scene: obstacles, goal (3,) [m] and its IK witness ``q_goal`` (7,) [rad]."""
+
+    obstacles: obs.ObstacleSet
+    goal: np.ndarray
+    q_goal: np.ndarray
+
+
+class SceneGenerator:
+    """Samples fair scenes into ``model``'s slots (see the module docstring)."""
+
+    def __init__(self, model: mujoco.MjModel, index: scene.SceneIndex, limits: scene.RobotLimits,
+                 config: GenerationConfig, task: ReachTask):
+        self.model, self.index, self.limits = model, index, limits
+        self.config, self.task = config, task
+        self._home = mujoco.MjData(model)
+        self._goal = mujoco.MjData(model)
+        self._home.qpos[index.qpos] = limits.q_home
+        self._times = np.arange(0.0, config.horizon + 1e-9, config.check_dt)
+
+    def _set_probe(self, gid: int, kind: str, size, pos) -> None:
+        m = self.model
+        size = np.asarray(size, dtype=np.float64)
+        if kind == "cylinder":
+            m.geom_size[gid] = [size[0], size[1], 0.0]
+            m.geom_aabb[gid] = [0, 0, 0, size[0], size[0], size[1]]
+            m.geom_rbound[gid] = float(np.hypot(size[0], size[1]))
+            m.geom_pos[gid] = pos
+        else:
+            scene.set_geom(m, gid, "sphere", size, pos)
+
+    def _kin(self) -> None:
+        mujoco.mj_kinematics(self.model, self._home)
+        mujoco.mj_kinematics(self.model, self._goal)
+
+    @property
+    def _lifted_geoms(self) -> np.ndarray:
+        # fr3_link1 turns about the vertical axis only: its 0.14 m above the table is fixed,
+        # so the table clearance of a witness is measured on the links that can move up/down.
+        m, ix = self.model, self.index
+        link1 = m.body("fr3_link1").id
+        return np.array([g for g in ix.robot_geoms if m.geom_bodyid[g] != link1])
+
+    def _sample_goal(self, rng) -> tuple[np.ndarray, np.ndarray]:
+        c, m, ix = self.config, self.model, self.index
+        for _ in range(50):
+            goal = self.task.sample_goal(rng)
+            seeds = [self.limits.q_home] + [
+                rng.uniform(self.limits.q_min, self.limits.q_max) for _ in range(3)]
+            for seed in seeds:
+                q, err = solve_ik(m, self._goal, ix, goal, seed, self.limits)
+                if err < 5e-3 and geom_set_distance(
+                        m, self._goal, self._lifted_geoms, [ix.table], 1.0) >= c.witness_clearance:
+                    return goal, q
+        raise SceneGenerationError("no reachable goal found in 50 samples")
+
+    def _static_ok(self, gid: int) -> bool:
+        c, m, ix = self.config, self.model, self.index
+        self._kin()
+        rob = ix.robot_geoms
+        return (geom_set_distance(m, self._home, rob, [gid], 1.0) >= c.start_clearance
+                and geom_set_distance(m, self._goal, rob, [gid], 1.0) >= c.witness_clearance
+                and geom_set_distance(m, self._home, [ix.probe_goal], [gid], 1.0) >= 0.0
+                and geom_set_distance(m, self._home, [ix.probe_keepout], [gid], 1.0) > 0.0)
+
+    def _sphere_ok(self, sphere: obs.MovingSphere, goal: np.ndarray, gid: int, mid: int) -> bool:
+        c = self.config
+        pad = sphere.path.speed_bound() * c.check_dt / 2 + sphere.radius
+        p = sphere.path.at(self._times)
+        rho = np.hypot(p[:, 0], p[:, 1])
+        r_k, z_k = c.keepout_moving
+        if not np.all((rho >= r_k + pad) | (p[:, 2] >= z_k + pad)):
+            return False
+        if np.min(np.linalg.norm(p - goal, axis=1)) < c.goal_margin + pad:
+            return False
+        if np.min(p[:, 2]) < pad + 0.02 or np.max(np.abs(p[:, :2])) > 1.0 - pad:
+            return False
+        self._home.mocap_pos[mid] = p[0]
+        self._kin()
+        return geom_set_distance(self.model, self._home, self.index.robot_geoms, [gid],
+                                 1.0) >= c.start_clearance
+
+    def _arm_ok(self, arm: obs.ArmMotion) -> bool:
+        c, m, ix, d = self.config, self.model, self.index, self._home
+        m.body_pos[ix.arm_base] = arm.mount
+        pad = arm.speed_bound() * c.check_dt / 2
+        qs = arm.joints.at(self._times)
+        ball = m.geom("obstacle_arm_ball").id
+        closest_ball = np.inf
+        for k, q in enumerate(qs):
+            d.qpos[ix.arm_qpos] = q
+            mujoco.mj_kinematics(m, d)
+            if k == 0 and geom_set_distance(m, d, ix.robot_geoms, ix.arm_geoms,
+                                            1.0) < c.start_clearance:
+                return False
+            if (geom_set_distance(m, d, [ix.probe_keepout], ix.arm_geoms, 1.0) <= pad
+                    or geom_set_distance(m, d, [ix.probe_goal], ix.arm_geoms, 1.0) <= pad
+                    or d.geom_xpos[ball, 2] - scene.ARM_BALL_RADIUS < 0.02 + pad):
+                return False
+            closest_ball = min(closest_ball, float(np.linalg.norm(d.geom_xpos[ball] - SHOULDER)))
+        return closest_ball <= 0.8
+
+    def generate(self, rng: np.random.Generator) -> GeneratedScene:
+        """Sample a fair scene and leave it written in the model's slots.
+
+        Raises:
+            SceneGenerationError: If the goal or the arm cannot be placed (never observed with
+                the default configuration; fewer static/moving obstacles are placed silently
+                when a slot's ``tries`` candidates all fail).
+        """
+        c, m, ix = self.config, self.model, self.index
+        obs.write_static(m, ix, obs.ObstacleSet())
+        obs.write_motion(self._home, ix, obs.ObstacleSet(), 0.0)
+        self._set_probe(ix.probe_goal, "sphere", (c.goal_margin,), (0.0, 0.0, -10.0))
+        goal, q_goal = self._sample_goal(rng)
+        self._set_probe(ix.probe_goal, "sphere", (c.goal_margin,), goal)
+        self._goal.qpos[ix.qpos] = q_goal
+        r_k, z_k = c.keepout_static
+        self._set_probe(ix.probe_keepout, "cylinder", (r_k, z_k / 2), (0, 0, z_k / 2))
+        static: list[obs.StaticObstacle] = []
+        slots = {"box": list(ix.boxes), "sphere": list(ix.spheres)}
+        for _ in range(int(rng.integers(c.n_static[0], c.n_static[1] + 1))):
+            for _ in range(c.tries):
+                cand = obs.sample_static(rng)
+                if not slots[cand.kind]:
+                    continue
+                gid = int(slots[cand.kind][0])
+                scene.set_geom(m, gid, cand.kind, cand.size, cand.center, cand.rotation)
+                if self._static_ok(gid):
+                    static.append(cand)
+                    slots[cand.kind].pop(0)
+                    break
+                scene.hide_geom(m, gid)
+        r_k, z_k = c.keepout_moving
+        self._set_probe(ix.probe_keepout, "cylinder", (r_k, z_k / 2), (0, 0, z_k / 2))
+        moving: list[obs.MovingSphere] = []
+        for i in range(min(c.n_moving, ix.moving.size)):
+            gid, mid = int(ix.moving[i]), int(ix.moving_mocap[i])
+            for _ in range(c.tries):
+                cand = obs.sample_moving_sphere(rng, c.speed)
+                scene.set_geom(m, gid, "sphere", (cand.radius,), (0.0, 0.0, 0.0))
+                if self._sphere_ok(cand, goal, gid, mid):
+                    moving.append(cand)
+                    break
+            self._home.mocap_pos[mid] = (0.0, 0.0, -12.0 - i)
+        arm = None
+        if c.with_arm and ix.arm_base >= 0:
+            for _ in range(c.tries):
+                cand = obs.sample_arm(rng, c.speed)
+                if self._arm_ok(cand):
+                    arm = cand
+                    break
+            if arm is None:
+                raise SceneGenerationError(f"no admissible arm motion in {c.tries} samples")
+        result = obs.ObstacleSet(tuple(static), tuple(moving), arm)
+        obs.write_static(m, ix, result)
+        self._set_probe(ix.probe_goal, "sphere", (c.goal_margin,), goal)
+        return GeneratedScene(result, goal, q_goal)

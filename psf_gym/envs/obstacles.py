@@ -1,0 +1,292 @@
+"""Obstacle descriptions, smooth bounded-speed motions and their samplers.
+
+Three kinds of obstacle live in the scene slots of :mod:`.scene`:
+
+* :class:`StaticObstacle` — a box (half extents, yaw rotation) or a sphere, fixed to the world;
+* :class:`MovingSphere` — a sphere whose centre follows a :class:`SmoothPath`;
+* :class:`ArmMotion` — the 3-link obstacle arm (``scene.ARM_MJCF``) whose joint angles follow a
+  :class:`SmoothPath`, carrying a ball into the FR3's workspace.
+
+A :class:`SmoothPath` is ``x(t) = offset + sum_k A_k * sin(omega_k t + phi_k)`` (per component
+phases), so ``|dx/dt| <= sum_k omega_k ||A_k||`` for all ``t``: the samplers scale the amplitudes
+so that this bound is at most the requested speed. For the arm every point lies within
+``ARM_REACH`` of each joint axis, so its surface speed is at most
+``sum_j reach_j * sum_k omega_k |A_kj|``, which the sampler keeps below the same speed bound.
+All randomness comes from the ``numpy.random.Generator`` passed in (the env's ``np_random``).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import mujoco
+import numba as nb
+import numpy as np
+
+from psf_gym.envs import scene
+
+# Largest distance of any arm point from the yaw, pitch and elbow axes [m].
+ARM_REACH = np.array([
+    sum(scene.ARM_LINKS) + scene.ARM_BALL_RADIUS,
+    sum(scene.ARM_LINKS) + scene.ARM_BALL_RADIUS,
+    scene.ARM_LINKS[1] + scene.ARM_BALL_RADIUS,
+])
+
+
+class SmoothPath(NamedTuple):
+    """``offset (d,) + sum_k amplitudes[k] * sin(omegas[k] * t + phases[k])``."""
+
+    offset: np.ndarray  # (d,)
+    amplitudes: np.ndarray  # (K, d)
+    omegas: np.ndarray  # (K,) [rad/s]
+    phases: np.ndarray  # (K, d) [rad]
+
+    def at(self, t) -> np.ndarray:
+        """Value at time(s) ``t`` [s]: (d,) for a scalar, (T, d) for an array."""
+        tt = np.asarray(t, dtype=np.float64)
+        arg = self.omegas[:, None] * tt.reshape(-1)[None, :]  # (K, T)
+        s = np.sin(arg[:, :, None] + self.phases[:, None, :])  # (K, T, d)
+        out = self.offset + np.einsum("kd,ktd->td", self.amplitudes, s)
+        return out[0] if tt.ndim == 0 else out
+
+    def rate(self, t) -> np.ndarray:
+        """Time derivative at ``t`` [unit/s], same shapes as :meth:`at`."""
+        tt = np.asarray(t, dtype=np.float64)
+        arg = self.omegas[:, None] * tt.reshape(-1)[None, :]
+        c = np.cos(arg[:, :, None] + self.phases[:, None, :])
+        out = np.einsum("kd,ktd->td", self.amplitudes * self.omegas[:, None], c)
+        return out[0] if tt.ndim == 0 else out
+
+    def speed_bound(self) -> float:
+        """``sum_k omega_k ||A_k||``: bounds ``||rate(t)||`` for every ``t``."""
+        return float(np.sum(self.omegas * np.linalg.norm(self.amplitudes, axis=1)))
+
+
+class StaticObstacle(NamedTuple):
+    """A fixed box or sphere in the world frame."""
+
+    kind: str  # "box" | "sphere"
+    center: np.ndarray  # (3,) [m]
+    size: np.ndarray  # (3,) half extents for a box, (1,) radius for a sphere [m]
+    rotation: np.ndarray  # (3, 3)
+
+
+class MovingSphere(NamedTuple):
+    """A sphere of ``radius`` [m] whose centre follows ``path`` (d = 3)."""
+
+    radius: float
+    path: SmoothPath
+
+
+class ArmMotion(NamedTuple):
+    """The obstacle arm: mount position (3,) [m] and joint path (yaw, pitch, elbow) [rad]."""
+
+    mount: np.ndarray
+    joints: SmoothPath
+
+    def speed_bound(self) -> float:
+        """Bound on the speed of every point of the arm and its ball [m/s]."""
+        rates = np.abs(self.joints.amplitudes) * self.joints.omegas[:, None]  # (K, 3)
+        return float(ARM_REACH @ rates.sum(axis=0))
+
+
+class ObstacleSet(NamedTuple):
+    """Everything that occupies the scene's obstacle slots (the table is implicit)."""
+
+    static: tuple[StaticObstacle, ...] = ()
+    moving: tuple[MovingSphere, ...] = ()
+    arm: ArmMotion | None = None
+
+
+def _scaled_path(rng, offset, amp_scale, speed, n_terms, omega_range) -> SmoothPath:
+    """Random sum of sinusoids whose speed bound is ``speed`` times U(0.6, 1)."""
+    d = len(offset)
+    amps = rng.normal(size=(n_terms, d)) * np.asarray(amp_scale)
+    omegas = rng.uniform(*omega_range, size=n_terms)
+    phases = rng.uniform(-np.pi, np.pi, size=(n_terms, d))
+    path = SmoothPath(np.asarray(offset, dtype=np.float64), amps, omegas, phases)
+    return path._replace(amplitudes=amps * (speed * rng.uniform(0.6, 1.0) / path.speed_bound()))
+
+
+def _in_shell(rng, r_range, z_range) -> np.ndarray:
+    r = np.sqrt(rng.uniform(r_range[0] ** 2, r_range[1] ** 2))
+    phi = rng.uniform(-np.pi, np.pi)
+    return np.array([r * np.cos(phi), r * np.sin(phi), rng.uniform(*z_range)])
+
+
+def sample_static(rng: np.random.Generator) -> StaticObstacle:
+    """A box (60 %, half extents 4–15 cm, random yaw) or a sphere (radius 4–12 cm), 0.3–0.95 m
+    from the base axis, resting on the table or floating up to 1.1 m (never below the top)."""
+    center = _in_shell(rng, (0.3, 0.95), (0.0, 1.1))
+    if rng.uniform() < 0.6:
+        half = rng.uniform(0.04, 0.15, size=3)
+        if rng.uniform() < 0.5:  # resting on the table, else floating above it
+            center[2] = half[2]
+        center[2] = max(center[2], half[2])
+        yaw = rng.uniform(-np.pi, np.pi)
+        c, s = np.cos(yaw), np.sin(yaw)
+        rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return StaticObstacle("box", center, half, rot)
+    radius = rng.uniform(0.04, 0.12)
+    center[2] = max(center[2], radius)
+    return StaticObstacle("sphere", center, np.array([radius]), np.eye(3))
+
+
+def sample_moving_sphere(rng: np.random.Generator, speed: float) -> MovingSphere:
+    """A 4–10 cm sphere on a 3-term path with speed bound <= ``speed`` [m/s]."""
+    offset = _in_shell(rng, (0.4, 0.85), (0.2, 1.0))
+    return MovingSphere(float(rng.uniform(0.04, 0.1)),
+                        _scaled_path(rng, offset, (1.0, 1.0, 0.6), speed, 3, (0.4, 1.6)))
+
+
+def sample_arm(rng: np.random.Generator, speed: float) -> ArmMotion:
+    """Arm mounted 1.1–1.3 m from the FR3 base whose ball oscillates about a point 0.55–0.8 m
+    from the FR3's base axis (0.3–0.9 m high); every arm point moves at <= ``speed`` [m/s]."""
+    alpha = rng.uniform(-np.pi, np.pi)
+    dist = rng.uniform(1.1, 1.3)
+    mount = np.array([dist * np.cos(alpha), dist * np.sin(alpha), 0.0])
+    beta = alpha + rng.uniform(-0.3, 0.3)
+    rho = rng.uniform(0.55, 0.8)
+    target = np.array([rho * np.cos(beta), rho * np.sin(beta), rng.uniform(0.3, 0.9)])
+    rel = target - mount
+    h, dz = float(np.hypot(rel[0], rel[1])), target[2] - scene.ARM_SHOULDER_HEIGHT
+    l1, l2 = scene.ARM_LINKS
+    reach = min(np.hypot(h, dz), l1 + l2 - 1e-3)
+    # Planar two-link IK; pitch and elbow angles are positive downwards (rotation about +y).
+    elbow = np.arccos(np.clip((reach**2 - l1**2 - l2**2) / (2 * l1 * l2), -1.0, 1.0))
+    pitch = np.arctan2(-dz, h) - np.arctan2(l2 * np.sin(elbow), l1 + l2 * np.cos(elbow))
+    centre = np.array([np.arctan2(rel[1], rel[0]), pitch, elbow])
+    joints = _scaled_path(rng, centre, (1.0, 0.6, 0.8), 1.0, 2, (0.3, 1.2))
+    motion = ArmMotion(mount, joints)
+    scale = speed * rng.uniform(0.6, 1.0) / motion.speed_bound()
+    return motion._replace(joints=joints._replace(amplitudes=joints.amplitudes * scale))
+
+
+def write_static(model: mujoco.MjModel, index: scene.SceneIndex, obstacles: ObstacleSet) -> None:
+    """Write the static obstacles (and the arm mount) into the model's slots; hide the rest."""
+    boxes = [o for o in obstacles.static if o.kind == "box"]
+    spheres = [o for o in obstacles.static if o.kind == "sphere"]
+    if len(boxes) > len(index.boxes) or len(spheres) > len(index.spheres):
+        raise ValueError("more static obstacles than scene slots")
+    for slots, items in ((index.boxes, boxes), (index.spheres, spheres)):
+        for i, gid in enumerate(slots):
+            if i < len(items):
+                o = items[i]
+                scene.set_geom(model, int(gid), o.kind, o.size, o.center, o.rotation)
+            else:
+                scene.hide_geom(model, int(gid))
+    for i, gid in enumerate(index.moving):
+        r = obstacles.moving[i].radius if i < len(obstacles.moving) else 0.01
+        scene.set_geom(model, int(gid), "sphere", (r,), (0.0, 0.0, 0.0))
+    if index.arm_base >= 0:
+        mount = obstacles.arm.mount if obstacles.arm is not None else (0.0, 0.0, -20.0)
+        model.body_pos[index.arm_base] = mount
+
+
+def write_motion(data: mujoco.MjData, index: scene.SceneIndex, obstacles: ObstacleSet,
+                 t: float) -> None:
+    """Set the moving obstacles' poses (mocap, arm qpos/qvel) at time ``t`` [s]."""
+    for i, mid in enumerate(index.moving_mocap):
+        if i < len(obstacles.moving):
+            data.mocap_pos[mid] = obstacles.moving[i].path.at(t)
+        else:
+            data.mocap_pos[mid] = (0.0, 0.0, -12.0 - i)
+    if index.arm_qpos.size and obstacles.arm is not None:
+        data.qpos[index.arm_qpos] = obstacles.arm.joints.at(t)
+        data.qvel[index.arm_dof] = obstacles.arm.joints.rate(t)
+
+
+def active_obstacle_geoms(index: scene.SceneIndex, obstacles: ObstacleSet) -> np.ndarray:
+    """Geom ids of the table and every occupied slot."""
+    n_box = sum(o.kind == "box" for o in obstacles.static)
+    n_sph = len(obstacles.static) - n_box
+    parts = [np.array([index.table]), index.boxes[:n_box], index.spheres[:n_sph],
+             index.moving[: len(obstacles.moving)]]
+    if obstacles.arm is not None:
+        parts.append(index.arm_geoms)
+    return np.concatenate(parts).astype(np.int64)
+
+
+class MotionTable(NamedTuple):
+    """All moving obstacles' paths stacked for vectorized evaluation.
+
+    Columns: ``3 * n_moving`` mocap coordinates then the arm's 3 joint angles (if any); each
+    column ``c`` is ``offset[c] + sum_k amp[k, c] * sin(omega[k, c] * t + phase[k, c])``.
+    """
+
+    offset: np.ndarray  # (D,)
+    amp: np.ndarray  # (K, D)
+    omega: np.ndarray  # (K, D)
+    phase: np.ndarray  # (K, D)
+    n_moving: int
+
+    @classmethod
+    def from_set(cls, obstacles: ObstacleSet) -> MotionTable:
+        """Stack the paths of ``obstacles`` (moving spheres first, then the arm)."""
+        paths = [s.path for s in obstacles.moving]
+        if obstacles.arm is not None:
+            paths.append(obstacles.arm.joints)
+        if not paths:
+            z = np.zeros((1, 0))
+            return cls(np.zeros(0), z, z, z, 0)
+        k_max = max(p.omegas.size for p in paths)
+        cols = []
+        for p in paths:
+            k, d = p.amplitudes.shape
+            amp, om, ph = (np.zeros((k_max, d)) for _ in range(3))
+            amp[:k], om[:k], ph[:k] = p.amplitudes, p.omegas[:, None], p.phases
+            cols.append((p.offset, amp, om, ph))
+        return cls(*(np.concatenate(c, axis=-1) for c in zip(*cols, strict=True)),
+                   len(obstacles.moving))
+
+    def evaluate(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Values and rates at ``times`` (S,) [s], each (S, D)."""
+        return _evaluate(np.asarray(times, dtype=np.float64), self.offset, self.amp,
+                         self.omega, self.phase)
+
+    def apply(self, data: mujoco.MjData, index: scene.SceneIndex, pos: np.ndarray,
+              rate: np.ndarray) -> None:
+        """Write one row of :meth:`evaluate` into ``data`` (mocap poses, arm qpos/qvel)."""
+        n = self.n_moving
+        if n:  # the movers are the scene's only mocap bodies, ids 0..n-1
+            data.mocap_pos[:n] = pos[: 3 * n].reshape(n, 3)
+        if pos.size > 3 * n:  # arm joints are consecutive in qpos and qvel
+            a, b = index.arm_qpos[0], index.arm_dof[0]
+            data.qpos[a:a + 3] = pos[3 * n:]
+            data.qvel[b:b + 3] = rate[3 * n:]
+
+
+@nb.njit(cache=True, fastmath=False)
+def _evaluate(times, offset, amp, omega, phase):
+    n_k, n_d = amp.shape
+    pos = np.empty((times.shape[0], n_d))
+    rate = np.empty((times.shape[0], n_d))
+    for s in range(times.shape[0]):
+        for c in range(n_d):
+            p, r = offset[c], 0.0
+            for k in range(n_k):
+                arg = omega[k, c] * times[s] + phase[k, c]
+                p += amp[k, c] * np.sin(arg)
+                r += amp[k, c] * omega[k, c] * np.cos(arg)
+            pos[s, c], rate[s, c] = p, r
+    return pos, rate
+
+
+def geom_shapes(model: mujoco.MjModel, data: mujoco.MjData, geoms) -> list:
+    """:mod:`psf_gym.geometry` shapes of box, sphere and capsule geoms at ``data``'s pose."""
+    from psf_gym import geometry as g
+
+    shapes = []
+    for gid in np.asarray(geoms).tolist():
+        c, rot = data.geom_xpos[gid].copy(), data.geom_xmat[gid].reshape(3, 3).copy()
+        size, kind = model.geom_size[gid], model.geom_type[gid]
+        if kind == mujoco.mjtGeom.mjGEOM_BOX:
+            shapes.append(g.Box(c, size.copy(), rot))
+        elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+            shapes.append(g.Sphere(c, float(size[0])))
+        elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+            axis = rot[:, 2] * size[1]
+            shapes.append(g.Capsule(c - axis, c + axis, float(size[0])))
+        else:
+            raise TypeError(f"geom {gid} has a type without an analytic shape: {kind}")
+    return shapes

@@ -1,0 +1,296 @@
+"""The Poisson Safety Function as a C¹ field: value, gradient and ∂h/∂t at arbitrary points.
+
+Interpolation is the tensor-product quadratic B-spline quasi-interpolant with the cell
+samples as coefficients: ``h(y) = Σ_c h_c Π_a B2(u_a - c_a)`` with ``u`` the continuous index
+of ``y`` (cell centre ``c`` <-> ``u = c``) and cells outside the grid counted as 0. Why this
+kernel: its weights are nonnegative and sum to one (values stay inside the sample range, so
+``h >= 0`` samples never give a negative value, and a positive value needs a positive
+sample), the field is C¹ everywhere with an exact analytic gradient, and only the 27 cells
+whose centres are within 1.5 cells per axis contribute — the smallest support of any C¹
+tensor spline, which keeps the buffering margin (:func:`psf_gym.buffer.discretization_margin`)
+at ``1.5·√3`` cells. It reproduces affine functions exactly and shifts a quadratic
+``Σ_a k_a x_a²`` by the constant ``Σ_a k_a s²/4``.
+
+Outside the grid box the value and gradient are exactly 0 whenever the boundary layer of
+cells is 0 (always the case with ``buffer(..., border=True)``); otherwise the spline decays
+C¹ to 0 within one cell beyond the face.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numba as nb
+import numpy as np
+
+from psf_gym.errors import GridError, InvalidInputError, InvalidParameterError, check_finite
+from psf_gym.grid import VoxelGrid
+
+__all__ = ["FOOTPRINT_CELLS", "FieldQuery", "SafetyFunction"]
+
+#: Footprint radius of the interpolant in cells: a value at ``y`` only depends on cells whose
+#: centre is within 1.5 cells of ``y`` on every axis.
+FOOTPRINT_CELLS = 1.5 * math.sqrt(3.0)
+
+
+class FieldQuery(NamedTuple):
+    """Field at N points: ``value`` (N,), ``gradient`` (N, 3) [1/m · h], ``dhdt`` (N,) [1/s · h]."""
+
+    value: np.ndarray
+    gradient: np.ndarray
+    dhdt: np.ndarray
+
+
+@nb.njit(cache=True, inline="always")
+def _point(h, r, with_rate, lower, inv, x, y, z):
+    """Value, gradient (x, y, z) [per m] and rate of the spline at one world point."""
+    nx, ny, nz = h.shape
+    # Beyond 2 cells outside every weight hits a zero coefficient; clipping keeps ints small.
+    u = min(max((x - lower[0]) * inv - 0.5, -2.0), nx + 1.0)
+    v = min(max((y - lower[1]) * inv - 0.5, -2.0), ny + 1.0)
+    w = min(max((z - lower[2]) * inv - 0.5, -2.0), nz + 1.0)
+    mi, mj, mk = math.floor(u + 0.5), math.floor(v + 0.5), math.floor(w + 0.5)
+    tx, ty, tz = u - mi, v - mj, w - mk
+    ax, bx, ay, by, az, bz = 0.5 - tx, 0.5 + tx, 0.5 - ty, 0.5 + ty, 0.5 - tz, 0.5 + tz
+    wx = (0.5 * ax * ax, 0.75 - tx * tx, 0.5 * bx * bx)
+    wy = (0.5 * ay * ay, 0.75 - ty * ty, 0.5 * by * by)
+    wz = (0.5 * az * az, 0.75 - tz * tz, 0.5 * bz * bz)
+    dx = (-ax, -2.0 * tx, bx)
+    dy = (-ay, -2.0 * ty, by)
+    dz = (-az, -2.0 * tz, bz)
+    i0, j0, k0 = mi - 1, mj - 1, mk - 1
+    inside = i0 >= 0 and mi + 1 < nx and j0 >= 0 and mj + 1 < ny and k0 >= 0 and mk + 1 < nz
+    val = gx = gy = gz = rate = 0.0
+    for a in range(3):
+        i = i0 + a
+        if not inside and (i < 0 or i >= nx):
+            continue
+        pv = py = pz = pr = 0.0
+        for b in range(3):
+            j = j0 + b
+            if not inside and (j < 0 or j >= ny):
+                continue
+            # Sum factorization: one z-row gives its value and z-derivative.
+            rv = rz = rr = 0.0
+            for c in range(3):
+                k = k0 + c
+                if not inside and (k < 0 or k >= nz):
+                    continue
+                hv = h[i, j, k]
+                rv += wz[c] * hv
+                rz += dz[c] * hv
+                if with_rate:
+                    rr += wz[c] * r[i, j, k]
+            pv += wy[b] * rv
+            py += dy[b] * rv
+            pz += wy[b] * rz
+            pr += wy[b] * rr
+        val += wx[a] * pv
+        gx += dx[a] * pv
+        gy += wx[a] * py
+        gz += wx[a] * pz
+        rate += wx[a] * pr
+    return val, gx * inv, gy * inv, gz * inv, rate
+
+
+@nb.njit(cache=True)
+def _eval_range(h, r, with_rate, lower, inv, pts, val, grad, rate, lo, hi):
+    bad = 0
+    for n in range(lo, hi):
+        x, y, z = pts[n, 0], pts[n, 1], pts[n, 2]
+        if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+            bad += 1
+            x = y = z = 0.0
+        v, gx, gy, gz, dr = _point(h, r, with_rate, lower, inv, x, y, z)
+        val[n], grad[n, 0], grad[n, 1], grad[n, 2], rate[n] = v, gx, gy, gz, dr
+    return bad
+
+
+@nb.njit(cache=True)
+def _eval_serial(h, r, with_rate, lower, inv, pts, val, grad, rate):
+    return _eval_range(h, r, with_rate, lower, inv, pts, val, grad, rate, 0, pts.shape[0])
+
+
+@nb.njit(cache=True, parallel=True)
+def _eval_parallel(h, r, with_rate, lower, inv, pts, val, grad, rate):
+    n = pts.shape[0]
+    chunks = (n + 255) // 256
+    bad = 0
+    for c in nb.prange(chunks):
+        bad += _eval_range(h, r, with_rate, lower, inv, pts, val, grad, rate, 256 * c,
+                           min(256 * (c + 1), n))
+    return bad
+
+
+@nb.njit(cache=True)
+def _ingest(src, prev, inv_dt, dst, rate):
+    """dst = src, rate = (src - prev) * inv_dt in one pass; returns the non-finite count."""
+    nx, ny, nz = src.shape
+    bad = 0
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                v = src[i, j, k]
+                if not math.isfinite(v):
+                    bad += 1
+                dst[i, j, k] = v
+                rate[i, j, k] = (v - prev[i, j, k]) * inv_dt
+    return bad
+
+
+def _max_abs(a: np.ndarray) -> float:
+    return float(np.max(np.abs(a))) if a.size else 0.0
+
+
+class SafetyFunction:
+    """C¹ safety function ``h`` on a voxel grid, with ∂h/∂t from successive solves.
+
+    Args:
+        grid: The voxel grid ``h`` lives on.
+        h: Cell samples (nx, ny, nz), e.g. :func:`psf_gym.poisson.solve` output.
+        t: Time stamp of ``h`` [s].
+
+    Attributes:
+        parallel_min_points: Batches at least this large run on all numba threads. The
+            default keeps robot-sized batches (~1000 points) on one thread: on 2 idle cores
+            threads halve the median time, but on a contended machine (parallel training
+            envs) a parallel launch can wait milliseconds for a preempted thread.
+
+    Raises:
+        GridError: If ``h`` does not have the grid's shape.
+        InvalidInputError: If ``h`` or ``t`` is not finite.
+    """
+
+    parallel_min_points: int = 4096
+
+    def __init__(self, grid: VoxelGrid, h, t: float = 0.0) -> None:
+        if not isinstance(grid, VoxelGrid):
+            raise GridError(f"grid must be a psf_gym.VoxelGrid, got {type(grid).__name__}")
+        self._grid = grid
+        self._inv = 1.0 / grid.spacing
+        self.reset(h, t)
+
+    def _coefficients(self, name: str, h) -> np.ndarray:
+        arr = self._grid.check_array(name, h)
+        out = np.array(check_finite(name, arr), dtype=np.float64, order="C", copy=True)
+        out.setflags(write=False)
+        return out
+
+    def reset(self, h, t: float = 0.0) -> None:
+        """Replace ``h`` without differencing (∂h/∂t becomes 0), e.g. at an episode start."""
+        self._h = self._coefficients("h", h)
+        self._t = float(check_finite("t", t, shape=()))
+        self._rate = np.zeros_like(self._h)
+        self._rate.setflags(write=False)
+        self._bounds: dict[str, float] = {}
+
+    def update(self, h_new, t: float) -> None:
+        """Advance to a new solve ``h_new`` at time ``t`` [s] > the current ``t``.
+
+        ∂h/∂t becomes ``(h_new - h) / (t - t_prev)``, interpolated with the same spline.
+
+        Raises:
+            InvalidParameterError: If ``t`` does not increase.
+        """
+        tn = float(check_finite("t", t, shape=()))
+        if not tn > self._t:
+            raise InvalidParameterError(
+                f"update time must increase: got t={tn} s, current t={self._t} s"
+            )
+        src = np.ascontiguousarray(self._grid.check_array("h_new", h_new, dtype=np.float64))
+        h, rate = np.empty_like(self._h), np.empty_like(self._h)
+        # Copy, difference and check finiteness in one pass: this runs every control step.
+        bad = _ingest(src, self._h, 1.0 / (tn - self._t), h, rate)
+        if bad:
+            raise InvalidInputError(f"h_new contains {bad} non-finite value(s) (NaN or inf)")
+        h.setflags(write=False)
+        rate.setflags(write=False)
+        self._h, self._rate, self._t, self._bounds = h, rate, tn, {}
+
+    @property
+    def grid(self) -> VoxelGrid:
+        """The voxel grid."""
+        return self._grid
+
+    @property
+    def h(self) -> np.ndarray:
+        """Current samples (nx, ny, nz), read-only."""
+        return self._h
+
+    @property
+    def dhdt_field(self) -> np.ndarray:
+        """Current ∂h/∂t samples (nx, ny, nz) [1/s], read-only."""
+        return self._rate
+
+    @property
+    def t(self) -> float:
+        """Time stamp of the current ``h`` [s]."""
+        return self._t
+
+    @property
+    def footprint_radius(self) -> float:
+        """Radius [m] around ``y`` that holds every cell centre the value at ``y`` uses."""
+        return FOOTPRINT_CELLS * self._grid.spacing
+
+    def _run(self, points, with_rate: bool):
+        pts = points
+        if not (isinstance(pts, np.ndarray) and pts.dtype == np.float64 and pts.ndim == 2
+                and pts.shape[1] == 3 and pts.flags.c_contiguous):
+            pts = np.ascontiguousarray(check_finite("points", points, shape=(-1, 3)))
+        n = pts.shape[0]
+        val, grad, rate = np.empty(n), np.empty((n, 3)), np.empty(n)
+        kernel = _eval_parallel if n >= self.parallel_min_points else _eval_serial
+        # The kernel checks finiteness itself, saving a pass over the points in the hot path.
+        bad = kernel(self._h, self._rate, with_rate, self._grid.lower, self._inv, pts, val,
+                     grad, rate)
+        if bad:
+            raise InvalidInputError(
+                f"points contains non-finite values (NaN or inf) in {bad} row(s); every "
+                "coordinate must be finite [m]"
+            )
+        return val, grad, rate
+
+    def evaluate(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """Value (N,) and gradient (N, 3) [per m] at world points (N, 3) [m]."""
+        val, grad, _ = self._run(points, False)
+        return val, grad
+
+    def query(self, points) -> FieldQuery:
+        """Value, gradient and ∂h/∂t at world points (N, 3) [m] in one pass."""
+        return FieldQuery(*self._run(points, True))
+
+    def gradient_bound(self) -> float:
+        """Upper bound on ``|∇h|`` [per m] over all space, from the coefficients.
+
+        Each partial derivative of the spline is a convex combination of first differences
+        of the (zero-padded) coefficients along that axis, so ``|∂_a h| <= max|Δ_a h| / s``.
+        """
+        if "grad" not in self._bounds:
+            p = np.pad(self._h, 1)
+            m = [_max_abs(np.diff(p, axis=a)) for a in range(3)]
+            self._bounds["grad"] = math.sqrt(sum(v * v for v in m)) * self._inv
+        return self._bounds["grad"]
+
+    def hessian_bound(self) -> float:
+        """Upper bound [per m²] on the spectral norm of the Hessian, i.e. a Lipschitz
+        constant of ``∇h`` over all space.
+
+        ``∂_aa h`` is a convex combination of second differences along ``a`` and ``∂_ab h``
+        of mixed differences, so the Frobenius norm of the bounds bounds the Hessian norm.
+        """
+        if "hess" not in self._bounds:
+            p = np.pad(self._h, 2)
+            total = 0.0
+            for a in range(3):
+                total += _max_abs(np.diff(p, n=2, axis=a)) ** 2
+                for b in range(a + 1, 3):
+                    total += 2.0 * _max_abs(np.diff(np.diff(p, axis=a), axis=b)) ** 2
+            self._bounds["hess"] = math.sqrt(total) * self._inv**2
+        return self._bounds["hess"]
+
+    def dhdt_bound(self) -> float:
+        """Upper bound on ``|∂h/∂t|`` [per s] over all space: the largest rate sample."""
+        if "rate" not in self._bounds:
+            self._bounds["rate"] = _max_abs(self._rate)
+        return self._bounds["rate"]

@@ -1,0 +1,191 @@
+"""From obstacles to a Poisson Safety Function: occupancy → ε-buffer → Poisson → field.
+
+:class:`PSFPipeline` owns the grid, the buffer radius and the current
+:class:`~psf_gym.field.SafetyFunction`, and rebuilds it from analytic shapes (exact
+inflation) or from a point cloud (distance-transform buffer). It knows nothing of
+simulators, so the same pipeline runs on a real arm fed by a depth camera.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import numpy as np
+
+from psf_gym.buffer import buffer, discretization_margin
+from psf_gym.errors import EmptyFreeSpaceError, InvalidParameterError, UnknownOptionError
+from psf_gym.field import SafetyFunction
+from psf_gym.grid import VoxelGrid
+from psf_gym.poisson import solve
+
+Border = bool | Sequence[bool]
+
+
+class BuildTimes(NamedTuple):
+    """Wall time of each stage of one PSF build [ms]."""
+
+    occupancy: float
+    buffer: float
+    poisson: float
+    field: float
+    iterations: int
+    residual: float
+
+    @property
+    def total(self) -> float:
+        return self.occupancy + self.buffer + self.poisson + self.field
+
+
+def _border_faces(border: Border) -> tuple[bool, ...]:
+    if isinstance(border, bool | np.bool_):
+        return (bool(border),) * 6
+    faces = tuple(bool(b) for b in border)
+    if len(faces) != 6:
+        raise InvalidParameterError(
+            f"border must be a bool or 6 bools (-x,+x,-y,+y,-z,+z), got {len(faces)} values"
+        )
+    return faces
+
+
+def border_free_mask(grid: VoxelGrid, radius: float, border: Border) -> np.ndarray:
+    """Cells whose centre is at least ``radius`` [m] from every obstacle face of the grid.
+
+    Args:
+        grid: The voxel grid.
+        radius: Buffer radius [m].
+        border: Which grid faces are obstacles (a bool or 6 bools: -x,+x,-y,+y,-z,+z).
+
+    Returns:
+        Boolean array of the grid's shape.
+    """
+    faces = _border_faces(border)
+    masks = []
+    for axis in range(3):
+        c = grid.lower[axis] + (np.arange(grid.shape[axis]) + 0.5) * grid.spacing
+        ok = np.ones(grid.shape[axis], dtype=bool)
+        if faces[2 * axis]:
+            ok &= c - grid.lower[axis] >= radius
+        if faces[2 * axis + 1]:
+            ok &= grid.upper[axis] - c >= radius
+        masks.append(ok)
+    return masks[0][:, None, None] & masks[1][None, :, None] & masks[2][None, None, :]
+
+
+class PSFPipeline:
+    """Builds and warm-updates the PSF of a scene.
+
+    Args:
+        grid: Voxel grid of the workspace.
+        clearance: Distance [m] that every point with ``h > 0`` must keep from obstacles:
+            the samples' certified coverage radius, plus any motion allowance.
+        border: Which grid faces are obstacles (see :func:`border_free_mask`).
+        method: Poisson method for cold solves (``"multigrid"``, ``"sor"``, ``"torch"``).
+        tol: Relative residual of a cold solve.
+        warm_tol: Relative residual of a warm update.
+        forcing: Poisson forcing f < 0.
+    """
+
+    def __init__(
+        self,
+        grid: VoxelGrid,
+        clearance: float,
+        *,
+        border: Border = True,
+        method: str = "multigrid",
+        tol: float = 1e-6,
+        warm_tol: float = 1e-4,
+        forcing: float = -1.0,
+    ) -> None:
+        if not np.isfinite(clearance) or clearance < 0:
+            raise InvalidParameterError(f"clearance must be a finite value >= 0 [m], got {clearance}")
+        self.grid = grid
+        self.clearance = float(clearance)
+        self.margin = discretization_margin(grid.spacing)
+        self.border = _border_faces(border)
+        self.method, self.tol, self.warm_tol, self.forcing = method, tol, warm_tol, forcing
+        self.psf: SafetyFunction | None = None
+        self.free: np.ndarray | None = None
+        self._border_mask: dict[float, np.ndarray] = {}
+
+    @property
+    def radius(self) -> float:
+        """Inflation applied to obstacles [m]: clearance plus the interpolation margin."""
+        return self.clearance + self.margin
+
+    def _border(self, radius: float) -> np.ndarray:
+        mask = self._border_mask.get(radius)
+        if mask is None:
+            mask = self._border_mask[radius] = border_free_mask(self.grid, radius, self.border)
+        return mask
+
+    def build_from_shapes(self, shapes: Sequence, t: float = 0.0, extra: float = 0.0) -> BuildTimes:
+        """Rebuild the PSF from analytic obstacle shapes at time ``t`` [s].
+
+        Each shape is inflated by :attr:`radius` + ``extra`` [m] while it is rasterized, so
+        the Pontryagin difference costs nothing beyond the rasterization.
+        """
+        radius = self.radius + float(extra)
+        t0 = time.perf_counter()
+        occ = self.grid.rasterize(list(shapes), inflate=radius)
+        t1 = time.perf_counter()
+        free = ~occ & self._border(radius)
+        t2 = time.perf_counter()
+        return self._solve(free, t, t0, t1, t2)
+
+    def build_from_points(self, points: np.ndarray, t: float = 0.0, extra: float = 0.0) -> BuildTimes:
+        """Rebuild the PSF from an obstacle point cloud (N, 3) [m] at time ``t`` [s].
+
+        Occupied cells are treated as solid cubes and buffered with the exact Euclidean
+        distance transform.
+        """
+        radius = self.radius + float(extra)
+        t0 = time.perf_counter()
+        occ = self.grid.rasterize_points(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+        t1 = time.perf_counter()
+        free = buffer(occ, self.grid.spacing, radius, border=self.border, occupancy_kind="cells")
+        t2 = time.perf_counter()
+        return self._solve(free, t, t0, t1, t2)
+
+    def build(self, source: str, data, t: float = 0.0, extra: float = 0.0) -> BuildTimes:
+        """Dispatch on ``source``: ``"geometry"`` (shapes) or ``"depth"`` (points)."""
+        if source == "geometry":
+            return self.build_from_shapes(data, t, extra)
+        if source == "depth":
+            return self.build_from_points(data, t, extra)
+        raise UnknownOptionError("occupancy source", source, ("geometry", "depth"))
+
+    def _solve(self, free: np.ndarray, t: float, t0: float, t1: float, t2: float) -> BuildTimes:
+        if not free.any():
+            raise EmptyFreeSpaceError(
+                f"no free cell is left after inflating obstacles by {self.radius:.3f} m; "
+                "use a smaller eps, a finer resolution or fewer obstacles"
+            )
+        warm = self.psf is not None
+        initial = self.psf.h if warm else None
+        res = solve(
+            free,
+            self.grid.spacing,
+            forcing=self.forcing,
+            initial=initial,
+            tol=self.warm_tol if warm else self.tol,
+            method=self.method,
+        )
+        t3 = time.perf_counter()
+        if warm:
+            self.psf.update(res.h, t)
+        else:
+            self.psf = SafetyFunction(self.grid, res.h, t=t)
+        self.free = free
+        t4 = time.perf_counter()
+        ms = 1e3
+        return BuildTimes(
+            (t1 - t0) * ms, (t2 - t1) * ms, (t3 - t2) * ms, (t4 - t3) * ms,
+            int(res.iterations), float(res.residual),
+        )
+
+    def reset(self) -> None:
+        """Forget the current PSF so the next build is a cold solve."""
+        self.psf = None
+        self.free = None

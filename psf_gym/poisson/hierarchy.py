@@ -1,0 +1,165 @@
+"""Grid hierarchy for cell-centred geometric multigrid on a masked (obstacle) domain.
+
+Level 0 is the caller's grid; level l+1 has ``ceil(n / 2)`` cells per axis and twice the
+spacing (100 -> 50 -> 25 -> 13 -> 7 -> 4). Obstacles are represented on coarse levels by
+coarsening the free mask (a coarse cell is free only if all of its existing 8 children are
+free, so coarse obstacles contain the fine ones) and re-discretizing the 7-point operator at the
+coarse spacing with a boundary-distance correction of its diagonal (:mod:`._coarsen`), which
+keeps the coarse Dirichlet boundary where the fine one is.
+
+The arrays are allocated once per (shape, rule) and reused between solves (thread-local), so a
+warm update does not pay page faults for ~10 MB of fresh memory; rebuilding the masks for a new
+free set costs one pass over the fine mask plus 1/8 of that per level.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from psf_gym.poisson import _coarsen as co
+from psf_gym.poisson import _stencil as st
+
+PARALLEL_MIN_CELLS = 32 * 32 * 32
+"""Levels with at least this many cells use the parallel kernels."""
+
+FOLD_WEIGHT = 1.0
+COARSEST_MAX_CELLS = 64
+"""Coarsening stops once a level has at most this many cells."""
+
+
+class Level:
+    """Padded work arrays of one level.
+
+    Attributes:
+        shape: Interior shape (n0, n1, n2).
+        spacing: Cell size [m].
+        m: (n0+2, n1+2, n2+2) uint8 free mask, ghost ring 0.
+        x: Same-shape float64 iterate (solution on level 0, correction below).
+        b: Same-shape float64 right-hand side (unused on level 0 when forcing is constant).
+        d: Same-shape float64 diagonal coefficients (coarse levels only; 6 on level 0).
+        th: (6, padded shape) boundary distances [cells] of blocked faces (coarse levels only).
+        nfree: Number of free cells after the last :meth:`Hierarchy.build`.
+        parallel: Whether this level uses the parallel kernels.
+    """
+
+    def __init__(self, shape: tuple[int, int, int], spacing: float, coarse: bool = False) -> None:
+        padded = tuple(n + 2 for n in shape)
+        self.shape = shape
+        self.spacing = spacing
+        self.m = np.zeros(padded, dtype=np.uint8)
+        self.x = np.zeros(padded)
+        self.b = np.zeros(padded)
+        self.coarse = coarse
+        self.d = np.full(padded, 6.0) if coarse else st.dummy_rhs()
+        self.th = np.ones((6, *padded)) if coarse else st.dummy_rhs()[None]
+        self.nfree = 0
+        self.parallel = int(np.prod(shape)) >= PARALLEL_MIN_CELLS
+
+    @property
+    def s2(self) -> float:
+        return self.spacing * self.spacing
+
+    def sweep(self, b, bc: float, const: bool, omega: float) -> None:
+        """One red-black relaxation sweep of ``x`` in place."""
+        fn = st.rb_sweep_par if self.parallel else st.rb_sweep_ser
+        fn(self.x, self.m, b, bc, const, self.d, not self.coarse, self.s2, omega)
+
+    def restrict_residual(self, b, bc: float, const: bool, coarse: Level) -> float:
+        """Write the restricted residual into ``coarse.b``; return the squared residual norm."""
+        fn = st.residual_restrict_par if self.parallel else st.residual_restrict_ser
+        r2 = fn(
+            self.x, self.m, b, bc, const, self.d, not self.coarse, 1.0 / self.s2, coarse.b, coarse.m
+        )
+        co.fold_blocked(coarse.b, coarse.m, FOLD_WEIGHT)
+        return r2
+
+    def add_prolonged(self, coarse: Level) -> None:
+        """``x += P coarse.x`` on the free cells (``coarse.x`` is extrapolated into its
+        blocked cells first, so it must be re-zeroed before ``coarse`` is relaxed again)."""
+        co.extrapolate_into_blocked(coarse.x, coarse.m, coarse.th)
+        fn = st.prolong_add_par if self.parallel else st.prolong_add_ser
+        fn(self.x, self.m, coarse.x)
+
+
+def _coarse_shape(shape: tuple[int, int, int]) -> tuple[int, int, int]:
+    return tuple((n + 1) // 2 for n in shape)
+
+
+class Hierarchy:
+    """Levels for one fine shape; :meth:`build` fills the masks for a free set.
+
+    Args:
+        shape: Fine interior shape.
+    """
+
+    def __init__(self, shape: tuple[int, int, int]) -> None:
+        self.shape = tuple(int(n) for n in shape)
+        self._all: list[Level] = [Level(self.shape, 1.0)]
+        while True:
+            last = self._all[-1].shape
+            coarse = _coarse_shape(last)
+            if int(np.prod(last)) <= COARSEST_MAX_CELLS or min(coarse) < 2 or coarse == last:
+                break
+            self._all.append(Level(coarse, 1.0, coarse=True))
+        self.levels: list[Level] = []
+        self._last: np.ndarray | None = None
+
+    def build(self, free: np.ndarray, spacing: float) -> int:
+        """Load ``free`` (bool (n0, n1, n2)) into level 0 and coarsen it.
+
+        Coarse levels that end up without a free cell are dropped. When ``free`` equals the
+        previous call's mask (one ~0.1 ms comparison) nothing is rebuilt.
+
+        Returns:
+            Number of free fine cells.
+        """
+        if (self._last is not None and spacing == self._all[0].spacing
+                and np.array_equal(free, self._last)):
+            return self._all[0].nfree  # same free set: masks and coefficients still valid
+        fine = self._all[0]
+        fine.spacing = spacing
+        fine.nfree = int(st.load_mask(fine.m, free))
+        self.levels = [fine]
+        for coarse in self._all[1:]:
+            parent = self.levels[-1]
+            coarse.spacing = 2.0 * parent.spacing
+            coarse.nfree = int(co.coarsen_mask(parent.m, coarse.m, True))
+            if coarse.nfree == 0:
+                break
+            co.boundary_coefficients(parent.m, parent.th, not parent.coarse, coarse.m, coarse.th,
+                                     coarse.d)
+            self.levels.append(coarse)
+        self._last = free.copy()
+        return fine.nfree
+
+
+    def invalidate(self) -> None:
+        """Forget the cached free set so that the next :meth:`build` rebuilds every level."""
+        self._last = None
+
+
+_CACHE = threading.local()
+
+
+def invalidate_cache() -> None:
+    """Make the next solve of this thread rebuild its hierarchy (benchmarks time the build)."""
+    for hier in getattr(_CACHE, "store", {}).values():
+        hier.invalidate()
+
+
+def get_hierarchy(shape: tuple[int, int, int]) -> Hierarchy:
+    """Thread-local reusable hierarchy for ``shape`` (the two most recent shapes are kept)."""
+    store = getattr(_CACHE, "store", None)
+    if store is None:
+        store = {}
+        _CACHE.store = store
+    key = tuple(int(n) for n in shape)
+    hier = store.pop(key, None)
+    if hier is None:
+        hier = Hierarchy(key)
+    store[key] = hier  # most recent last
+    while len(store) > 2:
+        store.pop(next(iter(store)))
+    return hier

@@ -1,0 +1,150 @@
+"""Geometric multigrid for the masked 7-point Poisson problem (numba kernels).
+
+Cell-centred coarsening (``ceil(n / 2)`` per axis), 8-child mean restriction fused with the
+residual, trilinear (cell-centred) prolongation, red-black Gauss-Seidel smoothing and a
+re-discretized 7-point operator on every level (see :mod:`psf_gym.poisson.hierarchy` for how
+obstacles are coarsened). The finest level runs "sawtooth" cycles (no pre-smoothing there): the
+residual that the restriction computes anyway is then exactly the residual of the current
+iterate, so the stopping test costs no extra pass and the reported residual is that of the
+returned ``h``. A cold solve starts with one full-multigrid (FMG) pass, nested iteration from the
+coarsest level, which lands close to the discretization error in about the cost of one cycle.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from psf_gym.errors import SolverError
+from psf_gym.poisson import _stencil as st
+from psf_gym.poisson._problem import Problem, bad_initial_error
+from psf_gym.poisson.hierarchy import Hierarchy, Level, get_hierarchy
+from psf_gym.poisson.sor import box_optimal_omega, check_omega
+
+DEFAULT_MAX_CYCLES = 60
+DEFAULT_OMEGA = 1.15
+"""Smoother over-relaxation: red-black SOR with ω ≈ 1.15 smooths the 3-D 7-point stencil
+better than plain Gauss-Seidel (on the benchmark scene: 7 instead of 10 cycles to 1e-6)."""
+NU_PRE = 1
+"""Pre-smoothing sweeps on coarse levels (the finest level has none, see module docstring)."""
+NU_POST = 2
+"""Post-smoothing sweeps on every level."""
+COARSEST_SWEEPS = 24
+"""Box-optimal SOR sweeps on a coarsest level of <= 64 cells (error reduction > 1e-6)."""
+
+
+def _coarsest_solve(lev: Level) -> None:
+    # Coarsening can stop early on flat grids (an axis of 2-3 cells); SOR's error decays like
+    # (1 - c/n) per sweep there, so the sweep count grows with the longest axis.
+    omega = box_optimal_omega(lev.shape)
+    lev.x.fill(0.0)
+    for _ in range(max(COARSEST_SWEEPS, 4 * max(lev.shape))):
+        lev.sweep(lev.b, 0.0, False, omega)
+
+
+def _correction_cycle(levels: list[Level], l: int, omega: float) -> None:
+    """Approximately solve ``A x_l = b_l`` from ``x_l = 0`` with one V-cycle below level l."""
+    lev = levels[l]
+    if l == len(levels) - 1:
+        _coarsest_solve(lev)
+        return
+    lev.x.fill(0.0)
+    for _ in range(NU_PRE):
+        lev.sweep(lev.b, 0.0, False, omega)
+    lev.restrict_residual(lev.b, 0.0, False, levels[l + 1])
+    _correction_cycle(levels, l + 1, omega)
+    lev.add_prolonged(levels[l + 1])
+    for _ in range(NU_POST):
+        lev.sweep(lev.b, 0.0, False, omega)
+
+
+def _full_multigrid(levels: list[Level], b0, bc: float, const: bool, omega: float) -> None:
+    """Nested iteration: restrict f to every level, solve coarsest, interpolate + cycle up."""
+    fine = levels[0]
+    fine.x.fill(0.0)
+    if len(levels) == 1:
+        return
+    # f is restricted as the residual of x = 0 (the same fused kernel).
+    fine.restrict_residual(b0, bc, const, levels[1])
+    for l in range(1, len(levels) - 1):
+        levels[l].x.fill(0.0)
+        levels[l].restrict_residual(levels[l].b, 0.0, False, levels[l + 1])
+    _coarsest_solve(levels[-1])
+    for l in range(len(levels) - 2, 0, -1):
+        lev = levels[l]
+        # Keep this level's rhs: the cycle below overwrites coarser rhs only.
+        lev.x.fill(0.0)
+        lev.add_prolonged(levels[l + 1])
+        for _ in range(NU_POST):
+            lev.sweep(lev.b, 0.0, False, omega)
+        lev.restrict_residual(lev.b, 0.0, False, levels[l + 1])
+        _correction_cycle(levels, l + 1, omega)
+        lev.add_prolonged(levels[l + 1])
+        for _ in range(NU_POST):
+            lev.sweep(lev.b, 0.0, False, omega)
+    fine.add_prolonged(levels[1])
+    for _ in range(NU_POST):
+        fine.sweep(b0, bc, const, omega)
+
+
+def solve_multigrid(
+    prob: Problem, omega: float | None = None, hier: Hierarchy | None = None
+) -> tuple[np.ndarray, float, int, bool]:
+    """Run multigrid on a validated problem.
+
+    Args:
+        prob: Validated problem.
+        omega: Smoother relaxation factor in (0, 2); None = :data:`DEFAULT_OMEGA`.
+        hier: Optional hierarchy to reuse (default: the thread-local cached one).
+
+    Returns:
+        (h (nx, ny, nz), relative residual, cycles, converged).
+    """
+    omega = check_omega(omega, DEFAULT_OMEGA)
+    max_iter = DEFAULT_MAX_CYCLES if prob.max_iter is None else prob.max_iter
+    if hier is None:
+        hier = get_hierarchy(prob.shape)
+    hier.build(prob.free, prob.spacing)
+    levels = hier.levels
+    fine = levels[0]
+    const = prob.forcing is None
+    if const:
+        b0, bc = st.dummy_rhs(), prob.fconst
+    else:
+        b0, bc = fine.b, 0.0
+        st.load_padded(fine.b, prob.forcing, fine.m)
+    iterations = 0
+    h = np.empty(prob.shape)
+    if prob.initial is not None:
+        bad = st.load_padded(fine.x, prob.initial, fine.m)
+        if bad:
+            raise bad_initial_error(bad)
+    if prob.fnorm == 0.0:
+        # f = 0 on the free set: the unique solution is h = 0.
+        h.fill(0.0)
+        return h, 0.0, 0, True
+    if prob.initial is None and max_iter > 0:
+        _full_multigrid(levels, b0, bc, const, omega)
+        iterations = 1
+    elif prob.initial is None:
+        fine.x.fill(0.0)
+    inv_s2 = 1.0 / fine.s2
+    while True:
+        if len(levels) > 1:
+            r2 = fine.restrict_residual(b0, bc, const, levels[1])
+        else:
+            r2 = st.residual_norm2(fine.x, fine.m, b0, bc, const, fine.d, True, inv_s2)
+        rel = math.sqrt(r2) / prob.fnorm
+        if rel <= prob.tol or iterations >= max_iter or not math.isfinite(rel):
+            break
+        if len(levels) > 1:
+            _correction_cycle(levels, 1, omega)
+            fine.add_prolonged(levels[1])
+        for _ in range(NU_POST):
+            fine.sweep(b0, bc, const, omega)
+        iterations += 1
+    if not math.isfinite(rel):
+        raise SolverError(f"multigrid diverged (omega={omega}); use omega in (0, 2)")
+    st.store_interior(h, fine.x)
+    return h, rel, iterations, rel <= prob.tol

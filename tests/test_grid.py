@@ -1,0 +1,144 @@
+"""VoxelGrid conversions and rasterization against brute-force evaluation at cell centres."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from psf_gym.errors import GridError, InvalidInputError, InvalidParameterError
+from psf_gym.geometry import Box, Capsule, ConvexMesh, Cylinder, PointCloud, Sphere
+from psf_gym.grid import VoxelGrid
+
+
+def test_default_workspace():
+    g = VoxelGrid()
+    assert g.shape == (100, 100, 100)
+    assert g.spacing == pytest.approx(0.02, rel=1e-15)
+    np.testing.assert_array_equal(g.lower, [-1, -1, 0])
+    np.testing.assert_array_equal(g.upper, [1, 1, 2])
+    assert g == VoxelGrid((-1, -1, 0), (1, 1, 2), (100, 100, 100))
+    assert hash(g) == hash(VoxelGrid())
+
+
+def test_index_world_round_trip_and_centres():
+    g = VoxelGrid((0, 0, 0), (1.0, 0.5, 0.25), (40, 20, 10))
+    pts = g.points()
+    assert pts.shape == (40, 20, 10, 3)
+    np.testing.assert_allclose(pts[3, 4, 5], [0.0875, 0.1125, 0.1375], atol=1e-15)
+    idx = g.world_to_index(pts.reshape(-1, 3))
+    np.testing.assert_allclose(idx, np.indices(g.shape).reshape(3, -1).T, atol=1e-12)
+    p = np.random.default_rng(0).uniform(-1, 2, (100, 3))
+    np.testing.assert_allclose(g.index_to_world(g.world_to_index(p)), p, atol=1e-14)
+    assert g.contains([[0, 0, 0], [1.0, 0.5, 0.25], [0.5, 0.51, 0.1]]).tolist() == [
+        True, True, False]
+
+
+def test_non_cubic_grid_names_spacings():
+    with pytest.raises(GridError, match=r"spacings .*0\.02, 0\.02, 0\.04"):
+        VoxelGrid((0, 0, 0), (1, 1, 1), (50, 50, 25))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "err", "match"),
+    [
+        ({"shape": (10, 0, 10)}, GridError, "positive ints"),
+        ({"shape": (10, 10)}, GridError, "positive ints"),
+        ({"shape": (10.5, 10, 10)}, GridError, "positive ints"),
+        ({"lower": (1, -1, 0)}, GridError, "upper must exceed lower"),
+        ({"lower": (np.nan, -1, 0)}, InvalidInputError, "lower contains"),
+    ],
+)
+def test_bad_grid(kwargs, err, match):
+    with pytest.raises(err, match=match):
+        VoxelGrid(**kwargs)
+
+
+def _brute(grid, shapes, inflate):
+    centres = grid.points().reshape(-1, 3)
+    occ = np.zeros(len(centres), dtype=bool)
+    for s in shapes:
+        occ |= s.signed_distance(centres) <= inflate
+    return occ.reshape(grid.shape)
+
+
+def _random_shapes(rng):
+    out = []
+    for _ in range(6):
+        c = rng.uniform(-0.6, 1.6, 3)  # some shapes stick out of the grid
+        rot = Rotation.random(random_state=rng.integers(2**31)).as_matrix()
+        kind = rng.integers(5)
+        if kind == 0:
+            out.append(Sphere(c, rng.uniform(0.01, 0.3)))
+        elif kind == 1:
+            out.append(Box(c, rng.uniform(0.01, 0.3, 3), rot))
+        elif kind == 2:
+            out.append(Capsule(c, c + rng.normal(size=3) * 0.2, rng.uniform(0.01, 0.2)))
+        elif kind == 3:
+            out.append(Cylinder(c, rng.uniform(0.01, 0.2), rng.uniform(0.01, 0.3), rot))
+        else:
+            out.append(ConvexMesh(c + rng.normal(size=(12, 3)) * 0.15))
+    return out
+
+
+@settings(max_examples=10, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([0.0, 0.013, 0.1, 0.25]))
+def test_rasterize_equals_brute_force(seed, inflate):
+    grid = VoxelGrid((0.0, 0.0, 0.0), (1.0, 1.2, 0.8), (25, 30, 20))
+    shapes = _random_shapes(np.random.default_rng(seed))
+    occ = grid.rasterize(shapes, inflate=inflate)
+    assert occ.dtype == np.bool_ and occ.shape == grid.shape
+    np.testing.assert_array_equal(occ, _brute(grid, shapes, inflate))
+
+
+def test_parallel_rasterize_matches_serial():
+    grid = VoxelGrid((0.0, 0.0, 0.0), (1.0, 1.2, 0.8), (25, 30, 20))
+    shapes = _random_shapes(np.random.default_rng(9))
+    serial = grid.rasterize(shapes, 0.05)
+    grid.parallel_min_cells = 0
+    np.testing.assert_array_equal(grid.rasterize(shapes, 0.05), serial)
+
+
+def test_rasterize_point_cloud_and_single_shape():
+    grid = VoxelGrid((0, 0, 0), (1, 1, 1), (20, 20, 20))
+    rng = np.random.default_rng(1)
+    cloud = PointCloud(rng.uniform(-0.2, 1.2, (60, 3)))
+    np.testing.assert_array_equal(grid.rasterize([cloud], 0.12), _brute(grid, [cloud], 0.12))
+    s = Sphere([0.5, 0.5, 0.5], 0.2)
+    np.testing.assert_array_equal(grid.rasterize(s), _brute(grid, [s], 0.0))
+    assert not grid.rasterize([]).any()
+    far = Sphere([5.0, 5.0, 5.0], 0.1)
+    assert not grid.rasterize([far], 0.5).any()
+
+
+def test_sphere_inflation_counts_cells():
+    grid = VoxelGrid((-1, -1, -1), (1, 1, 1), (40, 40, 40))
+    occ = grid.rasterize([Sphere([0, 0, 0], 0.3)], inflate=0.2)
+    r = np.linalg.norm(grid.points(), axis=-1)
+    np.testing.assert_array_equal(occ, r <= 0.5)
+
+
+def test_rasterize_points():
+    grid = VoxelGrid((0, 0, 0), (1, 1, 1), (10, 10, 10))
+    pts = np.array([[0.05, 0.05, 0.05], [0.999, 0.55, 0.31], [1.0, 1.0, 1.0], [1.2, 0.5, 0.5],
+                    [-0.01, 0.5, 0.5], [0.0, 0.0, 0.0]])
+    occ = grid.rasterize_points(pts)
+    assert occ.sum() == 3
+    assert occ[0, 0, 0] and occ[9, 5, 3] and occ[9, 9, 9]
+    assert not grid.rasterize_points(np.zeros((0, 3))).any()
+
+
+def test_rasterize_bad_input():
+    grid = VoxelGrid((0, 0, 0), (1, 1, 1), (10, 10, 10))
+    with pytest.raises(InvalidParameterError, match="inflate must be >= 0"):
+        grid.rasterize([Sphere([0, 0, 0], 1.0)], inflate=-0.1)
+    with pytest.raises(InvalidInputError, match="inflate contains"):
+        grid.rasterize([Sphere([0, 0, 0], 1.0)], inflate=np.nan)
+    with pytest.raises(InvalidInputError, match=r"shapes\[1\] must be"):
+        grid.rasterize([Sphere([0, 0, 0], 1.0), "box"])
+    with pytest.raises(InvalidInputError, match="points"):
+        grid.rasterize_points([[0, np.inf, 0]])
+    with pytest.raises(GridError, match="grid shape"):
+        grid.check_array("h", np.zeros((10, 10, 9)))

@@ -1,0 +1,261 @@
+"""Tests of psf_gym.poisson.solve: analytic solutions, backend agreement, warm starts, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from psf_gym.errors import (
+    EmptyFreeSpaceError,
+    InvalidInputError,
+    InvalidParameterError,
+    UnknownOptionError,
+)
+from psf_gym.poisson import METHODS, solve
+
+BACKENDS = [("multigrid", None), ("sor", None), ("torch", "cpu")]
+
+
+def residual_rel(h, free, spacing, forcing):
+    """Independent numpy recomputation of ||Δh - f|| / ||f|| over the free cells."""
+    p = np.pad(h * free, 1)
+    lap = (p[:-2, 1:-1, 1:-1] + p[2:, 1:-1, 1:-1] + p[1:-1, :-2, 1:-1] + p[1:-1, 2:, 1:-1]
+           + p[1:-1, 1:-1, :-2] + p[1:-1, 1:-1, 2:] - 6.0 * p[1:-1, 1:-1, 1:-1]) / spacing**2
+    f = np.broadcast_to(np.asarray(forcing, dtype=float), free.shape)
+    return np.linalg.norm((lap - f)[free]) / np.linalg.norm(f[free])
+
+
+def direct_solve(free, spacing, forcing=-1.0):
+    """Sparse direct solve of the same discrete problem (reference)."""
+    idx = -np.ones(free.shape, dtype=np.int64)
+    idx[free] = np.arange(free.sum())
+    cells = np.argwhere(free)
+    rows, cols = [np.arange(len(cells))], [np.arange(len(cells))]
+    vals = [np.full(len(cells), -6.0)]
+    for axis in range(3):
+        for step in (-1, 1):
+            nb = cells.copy()
+            nb[:, axis] += step
+            ok = (nb[:, axis] >= 0) & (nb[:, axis] < free.shape[axis])
+            j = np.full(len(cells), -1)
+            j[ok] = idx[tuple(nb[ok].T)]
+            keep = j >= 0
+            rows.append(np.arange(len(cells))[keep])
+            cols.append(j[keep])
+            vals.append(np.ones(keep.sum()))
+    a = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))))
+    f = np.broadcast_to(np.asarray(forcing, dtype=float), free.shape)[free]
+    h = np.zeros(free.shape)
+    h[free] = spla.spsolve(a.tocsc(), f * spacing**2)
+    return h
+
+
+def ball(n, radius=0.4):
+    """Ball of ``radius`` centred in the unit cube at n^3 cells; returns (free, r, spacing)."""
+    s = 1.0 / n
+    c = (np.arange(n) + 0.5) * s - 0.5
+    x, y, z = np.meshgrid(c, c, c, indexing="ij")
+    r = np.sqrt(x * x + y * y + z * z)
+    return r < radius, r, s
+
+
+def scene(n=24, offset=0.0):
+    """Unit box with a sphere and a slab, border cells blocked."""
+    s = 1.0 / n
+    c = (np.arange(n) + 0.5) * s
+    x, y, z = np.meshgrid(c, c, c, indexing="ij")
+    occ = (x - 0.35 - offset) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2 < 0.18**2
+    occ |= (np.abs(x - 0.75) < 0.06) & (y > 0.3) & (z < 0.7)
+    free = ~occ
+    free[[0, -1]] = False
+    free[:, [0, -1]] = False
+    free[:, :, [0, -1]] = False
+    return free, s
+
+
+def test_ball_error_order():
+    """Max error against (R^2 - r^2)/6 decays at the staircase boundary's order ~O(s)."""
+    errors = []
+    for n in (16, 32, 64):
+        free, r, s = ball(n)
+        out = solve(free, s, tol=1e-10)
+        assert out.converged
+        exact = (0.4**2 - r**2) / 6.0
+        errors.append(np.max(np.abs(out.h - exact)[free]))
+    orders = np.log2(np.array(errors[:-1]) / np.array(errors[1:]))
+    assert errors[-1] < errors[0] / 2.5
+    assert np.all(orders > 0.6) and np.all(orders < 2.0), orders
+    assert abs(np.mean(orders) - 1.0) < 0.4, orders
+
+
+def test_sine_eigenfunction_nonconstant_forcing():
+    """A discrete Laplacian eigenfunction vanishing at the ghost cells is reproduced exactly."""
+    shape = (13, 10, 7)  # odd sizes, non-cubic grid of cubic cells
+    s = 0.05
+    axes = [np.sin(np.pi * (np.arange(n) + 1) / (n + 1)) for n in shape]
+    exact = axes[0][:, None, None] * axes[1][None, :, None] * axes[2][None, None, :]
+    lam = sum((2.0 * np.cos(np.pi / (n + 1)) - 2.0) / s**2 for n in shape)
+    free = np.ones(shape, dtype=bool)
+    for method, device in BACKENDS:
+        out = solve(free, s, forcing=lam * exact, tol=1e-11, method=method, device=device)
+        assert out.converged
+        np.testing.assert_allclose(out.h, exact, atol=1e-8)
+
+
+@pytest.mark.parametrize(("method", "device"), BACKENDS)
+def test_positive_on_free_zero_elsewhere_and_residual(method, device):
+    free, s = scene()
+    out = solve(free, s, tol=1e-8, method=method, device=device)
+    assert out.converged and out.method == method
+    assert out.h.shape == free.shape and out.h.dtype == np.float64
+    assert np.all(out.h[free] > 0.0)
+    assert np.all(out.h[~free] == 0.0)
+    assert out.residual <= 1e-8
+    assert out.residual == pytest.approx(residual_rel(out.h, free, s, -1.0), rel=1e-6, abs=1e-14)
+
+
+def test_methods_agree_with_direct_solve():
+    free, s = scene(20)
+    ref = direct_solve(free, s)
+    for method, device in BACKENDS:
+        out = solve(free, s, tol=1e-12, method=method, device=device)
+        assert np.max(np.abs(out.h - ref)) <= 1e-9 * np.max(ref), method
+
+
+def test_torch_cpu_matches_numba():
+    free, s = scene(22)
+    a = solve(free, s, tol=1e-12, method="sor")
+    b = solve(free, s, tol=1e-12, method="torch", device="cpu")
+    m = solve(free, s, tol=1e-12, method="multigrid")
+    scale = np.max(a.h)
+    assert a.iterations == b.iterations  # same colour order, omega and checks
+    assert np.max(np.abs(a.h - b.h)) <= 1e-8 * scale
+    assert np.max(np.abs(m.h - b.h)) <= 1e-8 * scale
+
+
+def test_warm_start_from_solution_needs_no_iteration():
+    free, s = scene()
+    for method, device in BACKENDS:
+        ref = solve(free, s, tol=1e-10, method=method, device=device)
+        again = solve(free, s, initial=ref.h, tol=1e-8, method=method, device=device)
+        assert again.iterations == 0 and again.converged, method
+        np.testing.assert_array_equal(again.h, ref.h * free)
+
+
+def test_warm_start_after_obstacle_motion_is_faster():
+    free0, s = scene(32)
+    free1, _ = scene(32, offset=0.5 / 32)
+    assert np.count_nonzero(free0 != free1) > 0
+    for method in ("multigrid", "sor"):
+        prev = solve(free0, s, tol=1e-8, method=method)
+        cold = solve(free1, s, tol=1e-6, method=method)
+        warm = solve(free1, s, initial=prev.h, tol=1e-6, method=method)
+        assert cold.converged and warm.converged
+        assert warm.iterations < cold.iterations, method
+        assert np.all(warm.h[~free1] == 0.0)
+
+
+def test_initial_values_off_free_set_are_ignored():
+    free, s = scene(16)
+    ref = solve(free, s, tol=1e-10)
+    junk = ref.h + 5.0 * (~free)
+    out = solve(free, s, initial=junk, tol=1e-10)
+    assert out.iterations == 0
+    assert np.all(out.h[~free] == 0.0)
+
+
+def test_max_iter_returns_unconverged_without_raising():
+    free, s = scene()
+    for method, device in BACKENDS:
+        out = solve(free, s, tol=1e-12, max_iter=2, method=method, device=device)
+        assert not out.converged and out.iterations == 2
+        assert np.isfinite(out.residual) and np.all(np.isfinite(out.h))
+    zero = solve(free, s, max_iter=0, method="sor")
+    assert zero.iterations == 0 and zero.residual == pytest.approx(1.0)
+
+
+def test_zero_forcing_gives_zero_and_auto_alias():
+    free, s = scene(12)
+    out = solve(free, s, forcing=0.0, initial=np.ones(free.shape))
+    assert out.converged and np.all(out.h == 0.0)
+    assert solve(free, s, method="auto").method == "multigrid"
+    assert solve(free, s, method="auto", device="cpu").method == "torch"
+
+
+def test_custom_omega_and_single_cell():
+    free, s = scene(16)
+    a = solve(free, s, tol=1e-10, method="sor", omega=1.5)
+    b = solve(free, s, tol=1e-10, method="sor")
+    assert a.converged and b.converged and a.iterations != b.iterations
+    np.testing.assert_allclose(a.h, b.h, atol=1e-9 * b.h.max())
+    one = np.zeros((3, 3, 3), dtype=bool)
+    one[1, 1, 1] = True
+    out = solve(one, 0.1, forcing=-2.0, tol=1e-12)
+    assert out.h[1, 1, 1] == pytest.approx(2.0 * 0.01 / 6.0)
+
+
+def test_errors():
+    free, s = scene(8)
+    with pytest.raises(UnknownOptionError, match="multigrid"):
+        solve(free, s, method="jacobi")
+    assert set(METHODS) >= {"multigrid", "sor", "torch", "auto"}
+    with pytest.raises(InvalidInputError, match="bool"):
+        solve(free.astype(np.uint8), s)
+    with pytest.raises(InvalidInputError, match="3-D"):
+        solve(free[0], s)
+    with pytest.raises(InvalidInputError, match="non-empty"):
+        solve(np.zeros((0, 3, 3), dtype=bool), s)
+    with pytest.raises(EmptyFreeSpaceError):
+        solve(np.zeros((4, 4, 4), dtype=bool), s)
+    for bad in (0.0, -0.1, np.nan, "x"):
+        with pytest.raises(InvalidParameterError, match="spacing"):
+            solve(free, bad)
+    with pytest.raises(InvalidParameterError, match="tol"):
+        solve(free, s, tol=0.0)
+    with pytest.raises(InvalidParameterError, match="max_iter"):
+        solve(free, s, max_iter=-1)
+    with pytest.raises(InvalidInputError, match="non-finite"):
+        solve(free, s, forcing=np.nan)
+    f = -np.ones(free.shape)
+    f[0, 0, 0] = np.inf
+    with pytest.raises(InvalidInputError, match="forcing"):
+        solve(free, s, forcing=f)
+    with pytest.raises(InvalidInputError, match="forcing must have shape"):
+        solve(free, s, forcing=np.ones((2, 2, 2)))
+    with pytest.raises(InvalidInputError, match="initial must have"):
+        solve(free, s, initial=np.zeros((2, 2, 2)))
+    bad_init = np.zeros(free.shape)
+    bad_init[1, 1, 1] = np.nan
+    for method, device in BACKENDS:
+        with pytest.raises(InvalidInputError, match="initial contains 1 non-finite"):
+            solve(free, s, initial=bad_init, method=method, device=device)
+        with pytest.raises(InvalidParameterError, match="omega"):
+            solve(free, s, omega=2.0, method=method, device=device)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    shape=st.tuples(st.integers(1, 9), st.integers(1, 9), st.integers(1, 9)),
+    density=st.floats(0.3, 1.0),
+    seed=st.integers(0, 2**31 - 1),
+    method=st.sampled_from(["multigrid", "sor"]),
+)
+def test_property_random_masks(shape, density, seed, method):
+    rng = np.random.default_rng(seed)
+    free = rng.random(shape) < density
+    if not free.any():
+        free.flat[rng.integers(free.size)] = True
+    tol = 1e-9
+    out = solve(free, 0.02, tol=tol, method=method)
+    assert np.all(np.isfinite(out.h))
+    assert np.all(out.h[~free] == 0.0)
+    assert np.all(out.h >= 0.0)
+    if out.converged:
+        assert out.residual <= tol
+        assert residual_rel(out.h, free, 0.02, -1.0) <= 1.01 * tol
+        ref = direct_solve(free, 0.02)
+        assert np.max(np.abs(out.h - ref)) <= 1e-6 * np.max(ref)

@@ -128,24 +128,23 @@ def main(quick: bool = False) -> dict:
     """Run every case; return the figures (µs) as a nested dict and print a table."""
     robot = fr3()
     calls, repeats = (20, 3) if quick else (100, 10)
-    figures = {"eps_0.1": bench_filter_call(robot, 0.1, calls, repeats),
-               "eps_0.05": bench_filter_call(robot, 0.05, calls, repeats),
-               "qp_1700": bench_qp_alone(robot, 1700, calls // 4 + 5, max(repeats // 3, 1)),
-               "qp_eps_0.01": bench_qp_alone(robot, None, calls // 10 + 3, 1)}
     print(f"SafetyFilter on FR3, dt = {DT} s, alpha = {ALPHA} 1/s; median µs per call")
-    print(f"{'case':<28}{'rows':>6}{'DAQP':>10}{'OSQP':>10}{'OSQP/DAQP':>11}")
-    for key in ("eps_0.1", "eps_0.05"):
-        r = figures[key]
+    print(f"{'case':<28}{'rows':>6}{'DAQP':>10}{'OSQP':>10}{'OSQP/DAQP':>11}", flush=True)
+    figures = {}
+    for key, eps in (("eps_0.1", 0.1), ("eps_0.05", 0.05)):
+        figures[key] = r = bench_filter_call(robot, eps, calls, repeats)
         for what, label in (("call_us", "whole call"), ("solved_call_us", "whole call, QP solved"),
                             ("qp_us", "QP solve in call")):
             d, o = r["daqp"][what], r["osqp"][what]
             print(f"{'ε=' + str(r['eps']) + ' ' + label:<28}{r['movable']:>6}{d:>10.1f}{o:>10.1f}"
                   f"{o / d:>11.1f}")
-        print(f"{'':<28}  QP needed in {100 * r['daqp']['solved_fraction']:.0f}% of calls")
-    for key, label in (("qp_1700", "QP alone, ε=0.01 subset"), ("qp_eps_0.01", "QP alone, ε=0.01")):
-        r = figures[key]
+        print(f"{'':<28}  QP needed in {100 * r['daqp']['solved_fraction']:.0f}% of calls",
+              flush=True)
+    for key, label, rows, n in (("qp_1700", "QP alone, ε=0.01 subset", 1700, calls // 4 + 5),
+                                ("qp_eps_0.01", "QP alone, ε=0.01", None, calls // 10 + 3)):
+        figures[key] = r = bench_qp_alone(robot, rows, n, max(repeats // 3, 1))
         d, o = r["daqp"]["qp_us"], r["osqp"]["qp_us"]
-        print(f"{label:<28}{r['rows']:>6}{d:>10.1f}{o:>10.1f}{o / d:>11.1f}")
+        print(f"{label:<28}{r['rows']:>6}{d:>10.1f}{o:>10.1f}{o / d:>11.1f}", flush=True)
     return figures
 
 

@@ -42,13 +42,19 @@ def _directions(seed: int = 11) -> np.ndarray:
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def free_mask(n: int, offset: float = 0.0) -> np.ndarray:
-    """Free mask of the scene with every obstacle moved by ``offset`` [m] along its direction.
+def free_mask(n: int, offset: float = 0.0, moved: int | None = None) -> np.ndarray:
+    """Free mask of the scene with obstacles moved by ``offset`` [m] along their directions.
+
+    Args:
+        n: Cells per axis.
+        offset: Displacement [m].
+        moved: Index of the one obstacle that moves (None: all of them).
 
     Uses ``psf_gym.grid.VoxelGrid.rasterize`` when available, else an exact numpy fallback
     (same rule: a cell is blocked iff its centre is within ``INFLATE`` of a shape).
     """
-    shapes = [(k, c + offset * d, s) for (k, c, s), d in zip(_shapes(), _directions(), strict=True)]
+    shapes = [(k, c + (offset if moved in (None, i) else 0.0) * d, s)
+              for i, ((k, c, s), d) in enumerate(zip(_shapes(), _directions(), strict=True))]
     try:
         from psf_gym.geometry import Box, Sphere
         from psf_gym.grid import VoxelGrid

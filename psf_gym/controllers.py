@@ -122,6 +122,8 @@ class AdversarialController(Controller):
         shapes = list(env.obstacle_shapes())
         self.target_index = int(rng.integers(len(shapes))) if shapes else -1
         self.sample_index = None
+        if self.kind == "sweep" and shapes:
+            self.joint, self.direction = self._most_dangerous_sweep(robot, shapes)
         if self.kind == "ee_into_obstacle" and shapes:
             # Prefer an obstacle the end effector can actually reach.
             ee = robot.ee_position(self.q0)
@@ -130,6 +132,22 @@ class AdversarialController(Controller):
             near = np.argsort(np.linalg.norm(centres - ee, axis=1))
             cand = [i for i in near if reach[i]] or list(near)
             self.target_index = int(cand[int(rng.integers(min(3, len(cand))))])
+
+    def _most_dangerous_sweep(self, robot: Any, shapes: list) -> tuple[int, float]:
+        """The joint and direction whose sweep brings the surface closest to an obstacle."""
+        samples = robot.sample_surface(0.05)
+        moving = samples.movable
+        best = (np.inf, self.joint, self.direction)
+        for j in range(robot.nq - 1):
+            angles = np.linspace(robot.q_min[j], robot.q_max[j], 25)
+            for theta in angles:
+                q = self.q0.copy()
+                q[j] = theta
+                pts = robot.positions(q, samples)[moving]
+                d = min(float(np.min(s.signed_distance(pts))) for s in shapes)
+                if d < best[0]:
+                    best = (d, j, 1.0 if theta >= self.q0[j] else -1.0)
+        return best[1], best[2]
 
     def __call__(self, obs: Any, env: Any) -> np.ndarray:
         robot = env.robot

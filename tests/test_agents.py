@@ -74,7 +74,7 @@ def synthetic_trace(mode: str = "on", steps: int = 40, n: int = 6, seed: int = 0
 
 def test_train_config_defaults_and_out_name():
     cfg = C.TrainConfig()
-    assert cfg.algo == "sac" and cfg.filter == "on" and cfg.net_arch == (256, 256)
+    assert cfg.algo == "sac" and cfg.filter == "on" and cfg.net_arch == (128, 128)
     assert cfg.out == "runs/sac_fr3reachclutter_filter-on_s0"
     json.dumps(C.to_dict(cfg))
 
@@ -111,7 +111,7 @@ def test_parse_int_tuple():
 
 def test_demo_quick_and_bench_config():
     d = C.DemoConfig(quick=True)
-    assert (d.episodes, d.max_episode_steps, d.gif, d.resolution) == (1, 25, False, 0.04)
+    assert (d.episodes, d.max_episode_steps, d.gif, d.resolution) == (1, 15, False, 0.04)
     with pytest.raises(UnknownOptionError, match="benchmark"):
         C.BenchConfig(only=("core", "gpu"))
 
@@ -125,7 +125,7 @@ def test_hyperparameters_fit_small_budgets():
     assert hp["learning_starts"] == 40 and hp["buffer_size"] == 1000
     hp = hyperparameters(C.TrainConfig(algo="td3", learning_rate=1e-4, gamma=0.9))
     assert hp["learning_rate"] == 1e-4 and hp["gamma"] == 0.9
-    assert hp["policy_kwargs"]["net_arch"] == [256, 256]
+    assert hp["policy_kwargs"]["net_arch"] == [128, 128]
 
 
 # --- env chain --------------------------------------------------------------------------

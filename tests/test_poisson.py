@@ -157,6 +157,8 @@ def test_warm_start_after_obstacle_motion_is_faster():
         assert cold.converged and warm.converged
         assert warm.iterations < cold.iterations, method
         assert np.all(warm.h[~free1] == 0.0)
+        tight = solve(free1, s, initial=prev.h, tol=1e-11, method=method)
+        np.testing.assert_allclose(tight.h, direct_solve(free1, s), atol=1e-9 * tight.h.max())
 
 
 def test_initial_values_off_free_set_are_ignored():

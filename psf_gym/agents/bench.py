@@ -70,6 +70,8 @@ def run_benchmarks(cfg: BenchConfig) -> BenchResult:
     folder = Path(cfg.dir) if cfg.dir else benchmarks_dir()
     if not folder.is_dir():
         raise FileNotFoundError(f"benchmarks folder not found: {folder} (use --dir)")
+    if hasattr(sys.stdout, "reconfigure"):  # tables appear as they come, even through a pipe
+        sys.stdout.reconfigure(line_buffering=True)
     names = cfg.only or BENCHMARKS
     figures: dict[str, Any] = {}
     skipped: list[str] = []

@@ -66,12 +66,12 @@ class TrainConfig:
         "on", "on: PSF filter active; off: h logged, actions unfiltered; none: bare env",
         TRAIN_FILTERS,
     )
-    timesteps: int = _opt(150_000, "total environment steps")
+    timesteps: int = _opt(100_000, "total environment steps")
     n_envs: int = _opt(1, "parallel environments")
     seed: int = _opt(0, "random seed (env i is seeded seed+i)")
     out: str | None = _opt(None, "output folder (default runs/<algo>_<env>_filter-<f>_s<seed>)")
     net_arch: tuple[int, ...] | None = _opt(
-        None, "hidden layer sizes, e.g. 64,64 (default: 256,256 for sac/td3, 128,128 for ppo)"
+        None, "hidden layer sizes, e.g. 64,64 (default: 128,128)"
     )
     learning_rate: float | None = _opt(None, "learning rate (default: per-algorithm)")
     batch_size: int | None = _opt(None, "minibatch size (default: per-algorithm)")
@@ -108,7 +108,9 @@ class TrainConfig:
                 f"intervention_penalty must be >= 0, got {self.intervention_penalty}"
             )
         if self.net_arch is None:
-            self.net_arch = (128, 128) if self.algo == "ppo" else (256, 256)
+            # 256-wide SAC critics cost ~3x more per update on a 2-core CPU for little gain
+            # on a 71-dim reaching task.
+            self.net_arch = (128, 128)
         self.net_arch = tuple(int(n) for n in self.net_arch)
         if not self.net_arch or min(self.net_arch) <= 0:
             raise InvalidParameterError(f"net_arch must be positive sizes, got {self.net_arch}")
@@ -165,7 +167,7 @@ class DemoConfig:
     seed: int = _opt(0, "seed of the first episode")
     resolution: float = _opt(0.02, "voxel size of the PSF grid [m]")
     gif: bool = _opt(True, "render a short GIF when offscreen rendering works")
-    quick: bool = _opt(False, "tiny run for tests: 1 episode of 25 steps, 4 cm voxels, no GIF")
+    quick: bool = _opt(False, "tiny run for tests: 1 episode of 15 steps, 4 cm voxels, no GIF")
 
     def __post_init__(self) -> None:
         _check_positive(episodes=self.episodes, max_episode_steps=self.max_episode_steps,
@@ -173,7 +175,7 @@ class DemoConfig:
         self.envs = tuple(self.envs)
         if self.quick:
             self.episodes, self.gif, self.resolution = 1, False, max(self.resolution, 0.04)
-            self.max_episode_steps = min(self.max_episode_steps, 25)
+            self.max_episode_steps = min(self.max_episode_steps, 15)
 
 
 @dataclass

@@ -13,12 +13,13 @@ import numpy as np
 
 from psf_gym.errors import UnknownOptionError
 from psf_gym.poisson._problem import validate
+from psf_gym.poisson._threads import get_threads, kernel_threads, set_threads
 from psf_gym.poisson.result import PoissonResult
 
 METHODS = ("multigrid", "sor", "torch", "auto")
 """Valid ``method`` names; ``"auto"`` = ``"torch"`` when a ``device`` is given, else multigrid."""
 
-__all__ = ["METHODS", "PoissonResult", "solve"]
+__all__ = ["METHODS", "PoissonResult", "get_threads", "set_threads", "solve"]
 
 
 def solve(
@@ -70,16 +71,21 @@ def solve(
     if method == "auto":
         method = "torch" if device is not None else "multigrid"
     prob = validate(free, spacing, forcing, initial, tol, max_iter)
-    if method == "multigrid":
-        from psf_gym.poisson.multigrid import solve_multigrid
-
-        h, res, it, ok = solve_multigrid(prob, omega=omega)
-    elif method == "sor":
-        from psf_gym.poisson.sor import solve_sor
-
-        h, res, it, ok = solve_sor(prob, omega=omega)
+    if method != "torch":
+        with kernel_threads():
+            h, res, it, ok = _solve_numba(prob, method, omega)
     else:
         from psf_gym.poisson.torch_backend import solve_torch
 
         h, res, it, ok = solve_torch(prob, omega=omega, device=device)
     return PoissonResult(h, float(res), int(it), method, bool(ok), time.perf_counter() - t0)
+
+
+def _solve_numba(prob, method: str, omega: float | None):
+    if method == "multigrid":
+        from psf_gym.poisson.multigrid import solve_multigrid
+
+        return solve_multigrid(prob, omega=omega)
+    from psf_gym.poisson.sor import solve_sor
+
+    return solve_sor(prob, omega=omega)

@@ -64,10 +64,14 @@ def rb_sweep_par(x, m, b, bc, const, dg, dconst, s2, omega):
 @njit(cache=True, fastmath=False)
 def rb_sweep_ser(x, m, b, bc, const, dg, dconst, s2, omega):
     """Serial twin of :func:`rb_sweep_par`."""
+    # Wavefront order: black cells of plane i - 1 only depend on red cells of planes i - 2..i,
+    # so relaxing red(i) then black(i - 1) is the same sweep in one pass through memory.
     n0 = x.shape[0] - 2
-    for color in range(2):
-        for i in range(1, n0 + 1):
-            _relax_plane(x, m, b, bc, const, dg, dconst, s2, omega, i, color)
+    for i in range(1, n0 + 1):
+        _relax_plane(x, m, b, bc, const, dg, dconst, s2, omega, i, 0)
+        if i > 1:
+            _relax_plane(x, m, b, bc, const, dg, dconst, s2, omega, i - 1, 1)
+    _relax_plane(x, m, b, bc, const, dg, dconst, s2, omega, n0, 1)
 
 
 @njit(inline="always", fastmath=False)

@@ -20,6 +20,7 @@ import numpy as np
 
 from psf_gym.poisson import _coarsen as co
 from psf_gym.poisson import _stencil as st
+from psf_gym.poisson import _warm as wk
 
 PARALLEL_MIN_CELLS = 32 * 32 * 32
 """Levels with at least this many cells use the parallel kernels."""
@@ -105,6 +106,7 @@ class Hierarchy:
             self._all.append(Level(coarse, 1.0, coarse=True))
         self.levels: list[Level] = []
         self._last: np.ndarray | None = None
+        self._coarse_ok = False
 
     def build(self, free: np.ndarray, spacing: float) -> int:
         """Load ``free`` (bool (n0, n1, n2)) into level 0 and coarsen it.
@@ -115,12 +117,20 @@ class Hierarchy:
         Returns:
             Number of free fine cells.
         """
-        if (self._last is not None and spacing == self._all[0].spacing
-                and np.array_equal(free, self._last)):
-            return self._all[0].nfree  # same free set: masks and coefficients still valid
         fine = self._all[0]
-        fine.spacing = spacing
-        fine.nfree = int(st.load_mask(fine.m, free))
+        if (self._last is not None and spacing == fine.spacing
+                and np.array_equal(free, self._last)):
+            if self._coarse_ok:
+                return fine.nfree  # same free set: masks and coefficients still valid
+        else:
+            fine.spacing = spacing
+            fine.nfree = int(st.load_mask(fine.m, free))
+            self._last = free.copy()
+        self._coarsen()
+        return fine.nfree
+
+    def _coarsen(self) -> None:
+        fine = self._all[0]
         self.levels = [fine]
         for coarse in self._all[1:]:
             parent = self.levels[-1]
@@ -131,9 +141,23 @@ class Hierarchy:
             co.boundary_coefficients(parent.m, parent.th, not parent.coarse, coarse.m, coarse.th,
                                      coarse.d)
             self.levels.append(coarse)
-        self._last = free.copy()
-        return fine.nfree
+        self._coarse_ok = True
 
+    @property
+    def last_free(self) -> np.ndarray | None:
+        """The fine free mask (n0, n1, n2) bool of the last build/patch (None: none yet)."""
+        return self._last
+
+    def patch(self, free: np.ndarray, idx: np.ndarray, count: int) -> None:
+        """Set the fine mask to ``free`` given the ``count`` cells ``idx`` where it changed.
+
+        Costs O(count); the coarse levels are rebuilt by the next :meth:`build` only.
+        """
+        wk.patch_mask(self._all[0].m, free, idx, count)
+        sel = tuple(idx[:count].T)
+        self._last[sel] = free[sel]
+        self._all[0].nfree = int(np.count_nonzero(free))
+        self._coarse_ok = False
 
     def invalidate(self) -> None:
         """Forget the cached free set so that the next :meth:`build` rebuilds every level."""

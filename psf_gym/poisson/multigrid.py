@@ -19,6 +19,7 @@ import numpy as np
 from psf_gym.errors import SolverError
 from psf_gym.poisson import _stencil as st
 from psf_gym.poisson._problem import Problem, bad_initial_error
+from psf_gym.poisson._warm import find_changed, relax_around
 from psf_gym.poisson.hierarchy import Hierarchy, Level, get_hierarchy
 from psf_gym.poisson.sor import box_optimal_omega, check_omega
 
@@ -88,15 +89,30 @@ def _full_multigrid(levels: list[Level], b0, bc: float, const: bool, omega: floa
         fine.sweep(b0, bc, const, omega)
 
 
+def _relax_changed(prob: Problem, fine: Level, b0, bc: float, const: bool) -> None:
+    # Only worth it for a few changed cells: a generic initial (say zeros) changes them all.
+    cap = max(64, int(np.prod(prob.shape)) // 50)
+    idx = np.empty((cap, 3), dtype=np.int64)
+    count = int(find_changed(prob.initial, fine.m, idx))
+    if 0 < count <= cap:
+        relax_around(fine.x, fine.m, b0, bc, const, fine.s2, idx, count)
+
+
 def solve_multigrid(
-    prob: Problem, omega: float | None = None, hier: Hierarchy | None = None
+    prob: Problem, omega: float | None = None, hier: Hierarchy | None = None,
+    local: bool = True,
 ) -> tuple[np.ndarray, float, int, bool]:
     """Run multigrid on a validated problem.
+
+    A warm start with constant forcing first tries the windowed update of
+    :mod:`psf_gym.poisson.local`; when its exact global residual misses ``tol`` the global
+    cycles continue from its iterate (its window cycles count in the iterations).
 
     Args:
         prob: Validated problem.
         omega: Smoother relaxation factor in (0, 2); None = :data:`DEFAULT_OMEGA`.
         hier: Optional hierarchy to reuse (default: the thread-local cached one).
+        local: Whether a warm start may use the windowed update.
 
     Returns:
         (h (nx, ny, nz), relative residual, cycles, converged).
@@ -105,6 +121,15 @@ def solve_multigrid(
     max_iter = DEFAULT_MAX_CYCLES if prob.max_iter is None else prob.max_iter
     if hier is None:
         hier = get_hierarchy(prob.shape)
+    loaded, iterations = False, 0
+    if local and prob.initial is not None:
+        from psf_gym.poisson.local import try_local
+
+        out = try_local(prob, hier, omega)
+        if out is not None:
+            if out.done:
+                return out.h, out.residual, out.iterations, True
+            loaded, iterations = True, min(out.iterations, max_iter)
     hier.build(prob.free, prob.spacing)
     levels = hier.levels
     fine = levels[0]
@@ -114,12 +139,12 @@ def solve_multigrid(
     else:
         b0, bc = fine.b, 0.0
         st.load_padded(fine.b, prob.forcing, fine.m)
-    iterations = 0
     h = np.empty(prob.shape)
-    if prob.initial is not None:
+    if prob.initial is not None and not loaded:
         bad = st.load_padded(fine.x, prob.initial, fine.m)
         if bad:
             raise bad_initial_error(bad)
+        _relax_changed(prob, fine, b0, bc, const)
     if prob.fnorm == 0.0:
         # f = 0 on the free set: the unique solution is h = 0.
         h.fill(0.0)

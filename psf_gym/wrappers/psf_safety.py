@@ -67,7 +67,7 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         env: gym.Env,
         eps: float = 0.1,
         resolution: float = 0.02,
-        alpha: float = 10.0,
+        alpha: float = 50.0,
         solver: str = "daqp",
         occupancy: str = "geometry",
         enabled: bool = True,

@@ -76,7 +76,8 @@ def check_finite(name: str, array, *, shape: tuple | None = None):
     try:
         out = np.asarray(array, dtype=np.float64)
     except (TypeError, ValueError) as exc:
-        raise InvalidInputError(f"{name} must be a numeric array, got {type(array).__name__}") from exc
+        kind = type(array).__name__
+        raise InvalidInputError(f"{name} must be a numeric array, got {kind}") from exc
     if shape is not None:
         ok = out.ndim == len(shape) and all(
             s == -1 or s == d for s, d in zip(shape, out.shape, strict=False)

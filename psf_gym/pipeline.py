@@ -99,7 +99,9 @@ class PSFPipeline:
         forcing: float = -1.0,
     ) -> None:
         if not np.isfinite(clearance) or clearance < 0:
-            raise InvalidParameterError(f"clearance must be a finite value >= 0 [m], got {clearance}")
+            raise InvalidParameterError(
+                f"clearance must be a finite value >= 0 [m], got {clearance}"
+            )
         self.grid = grid
         self.clearance = float(clearance)
         self.margin = discretization_margin(grid.spacing)
@@ -134,7 +136,9 @@ class PSFPipeline:
         t2 = time.perf_counter()
         return self._solve(free, t, t0, t1, t2)
 
-    def build_from_points(self, points: np.ndarray, t: float = 0.0, extra: float = 0.0) -> BuildTimes:
+    def build_from_points(
+        self, points: np.ndarray, t: float = 0.0, extra: float = 0.0
+    ) -> BuildTimes:
         """Rebuild the PSF from an obstacle point cloud (N, 3) [m] at time ``t`` [s].
 
         Occupied cells are treated as solid cubes and buffered with the exact Euclidean

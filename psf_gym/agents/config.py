@@ -165,7 +165,10 @@ class DemoConfig:
     episodes: int = _opt(2, "episodes per scene, controller and filter setting")
     max_episode_steps: int = _opt(300, "episode length [steps] (0.01 s each)")
     seed: int = _opt(0, "seed of the first episode")
-    resolution: float = _opt(0.02, "voxel size of the PSF grid [m]")
+    resolution: float = _opt(0.02, "voxel size of the PSF grid [m] (static scenes)")
+    dynamic_resolution: float = _opt(
+        0.04, "voxel size [m] in scenes with moving obstacles (the PSF is rebuilt every step)"
+    )
     gif: bool = _opt(True, "render a short GIF when offscreen rendering works")
     quick: bool = _opt(False, "tiny run for tests: 1 episode of 15 steps, 4 cm voxels, no GIF")
 
@@ -175,6 +178,7 @@ class DemoConfig:
         self.envs = tuple(self.envs)
         if self.quick:
             self.episodes, self.gif, self.resolution = 1, False, max(self.resolution, 0.04)
+            self.dynamic_resolution = max(self.dynamic_resolution, 0.04)
             self.max_episode_steps = min(self.max_episode_steps, 15)
 
 

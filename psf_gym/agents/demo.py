@@ -50,7 +50,8 @@ def demo(cfg: DemoConfig) -> DemoResult:
             ev = evaluate(EvaluateConfig(
                 controller=ctrl, env=env_id, filter="both", episodes=cfg.episodes,
                 seed=cfg.seed, out=str(sub), max_episode_steps=cfg.max_episode_steps,
-                resolution=cfg.resolution, quiet=True,
+                resolution=cfg.dynamic_resolution if "Dynamic" in env_id else cfg.resolution,
+                quiet=True,
             ))
             sec_rows = [{"env": env_id, "policy": ctrl, "filter": m, **s}
                         for m, s in ev.results["summary"].items()]

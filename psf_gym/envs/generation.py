@@ -10,7 +10,12 @@ A scene is generated from the env's ``np_random`` only, in this order:
    witness_clearance`` from the body at ``q_goal``, ``>= goal_margin`` from the goal point and
    outside the base keep-out cylinder (radius ``keepout_static[0]``, height
    ``keepout_static[1]``).
-3. **Moving spheres and the arm**, each kept only if at ``t = 0`` it is ``>= start_clearance``
+3. **Moving spheres and the arm** come at the FR3: each aims at a target point, a vertex of the
+   collision meshes of ``STRIKE_BODIES`` (fr3_link5–7, hand) at ``q_home`` outside the moving
+   keep-out cylinder, and is kept only if at its ``strike_time`` (at 0.3 m/s: 1.7–2.3 s for the
+   spheres, ~2.5–6 s for the arm, whose speed bound is looser) it overlaps the FR3 held at
+   ``q_home``,
+   its speed bound is ``<= speed``, at ``t = 0`` it is ``>= start_clearance``
    from the FR3 at ``q_home`` and, on the whole path sampled every ``check_dt`` over
    ``[0, horizon]`` (padded by speed bound x check_dt / 2, so the guarantee also holds between
    samples), it stays outside the moving keep-out cylinder ``keepout_moving`` (the region around
@@ -38,6 +43,10 @@ from psf_gym.envs import scene
 from psf_gym.envs.distance import geom_set_distance
 from psf_gym.envs.task import SHOULDER, ReachTask, solve_ik
 from psf_gym.errors import PSFError
+
+# Bodies the moving obstacles aim at. fr3_link2-4 lie (mostly) inside the moving keep-out
+# cylinder at q_home, and only joints 1-3 move them, so they are not targeted.
+STRIKE_BODIES = ("fr3_link5", "fr3_link6", "fr3_link7", "hand")
 
 
 class SceneGenerationError(PSFError, RuntimeError):
@@ -82,6 +91,7 @@ class SceneGenerator:
         self._goal = mujoco.MjData(model)
         self._home.qpos[index.qpos] = limits.q_home
         self._times = np.arange(0.0, config.horizon + 1e-9, config.check_dt)
+        self.targets = self._strike_targets()
 
     def _set_probe(self, gid: int, kind: str, size, pos) -> None:
         m = self.model
@@ -93,6 +103,36 @@ class SceneGenerator:
             m.geom_pos[gid] = pos
         else:
             scene.set_geom(m, gid, "sphere", size, pos)
+
+    def _strike_targets(self) -> obs.StrikeTargets:
+        """Collision-mesh vertices of ``STRIKE_BODIES`` at ``q_home`` outside the moving
+        keep-out cylinder, with outward directions from their geom's centre."""
+        m, d = self.model, self._home
+        mujoco.mj_kinematics(m, d)
+        pts, nrm = [], []
+        for g in self.index.robot_geoms:
+            if m.body(m.geom_bodyid[g]).name not in STRIKE_BODIES:
+                continue
+            mesh = m.geom_dataid[g]
+            a, n = m.mesh_vertadr[mesh], m.mesh_vertnum[mesh]
+            rot = d.geom_xmat[g].reshape(3, 3)
+            p = d.geom_xpos[g] + m.mesh_vert[a:a + n].astype(np.float64) @ rot.T
+            pts.append(p)
+            nrm.append((p - d.geom_xpos[g]) / np.linalg.norm(p - d.geom_xpos[g], axis=1)[:, None])
+        p, n = np.concatenate(pts), np.concatenate(nrm)
+        r_k, z_k = self.config.keepout_moving
+        out = (np.hypot(p[:, 0], p[:, 1]) >= r_k) | (p[:, 2] >= z_k)
+        return obs.StrikeTargets(p[out], n[out])
+
+    def _strikes(self, geoms, t: float, mid: int = -1, pos=None, arm_q=None) -> bool:
+        """Whether ``geoms`` at time ``t`` [s] overlap the FR3 held at ``q_home``."""
+        d = self._home
+        if mid >= 0:
+            d.mocap_pos[mid] = pos
+        if arm_q is not None:
+            d.qpos[self.index.arm_qpos] = arm_q
+        self._kin()
+        return geom_set_distance(self.model, d, self.index.robot_geoms, geoms, 1.0) < 0.0
 
     def _kin(self) -> None:
         mujoco.mj_kinematics(self.model, self._home)
@@ -140,6 +180,10 @@ class SceneGenerator:
             return False
         if np.min(p[:, 2]) < pad + 0.02 or np.max(np.abs(p[:, :2])) > 1.0 - pad:
             return False
+        if sphere.path.speed_bound() > c.speed or (
+                sphere.strike_time is not None and not self._strikes(
+                    [gid], sphere.strike_time, mid, sphere.path.at(sphere.strike_time))):
+            return False
         self._home.mocap_pos[mid] = p[0]
         self._kin()
         return geom_set_distance(self.model, self._home, self.index.robot_geoms, [gid],
@@ -148,6 +192,11 @@ class SceneGenerator:
     def _arm_ok(self, arm: obs.ArmMotion) -> bool:
         c, m, ix, d = self.config, self.model, self.index, self._home
         m.body_pos[ix.arm_base] = arm.mount
+        if arm.speed_bound() > c.speed:
+            return False
+        if arm.strike_time is not None and not self._strikes(
+                ix.arm_geoms, arm.strike_time, arm_q=arm.joints.at(arm.strike_time)):
+            return False
         pad = arm.speed_bound() * c.check_dt / 2
         qs = arm.joints.at(self._times)
         ball = m.geom("obstacle_arm_ball").id
@@ -202,7 +251,7 @@ class SceneGenerator:
         for i in range(min(c.n_moving, ix.moving.size)):
             gid, mid = int(ix.moving[i]), int(ix.moving_mocap[i])
             for _ in range(c.tries):
-                cand = obs.sample_moving_sphere(rng, c.speed)
+                cand = obs.sample_moving_sphere(rng, c.speed, self.targets)
                 scene.set_geom(m, gid, "sphere", (cand.radius,), (0.0, 0.0, 0.0))
                 if self._sphere_ok(cand, goal, gid, mid):
                     moving.append(cand)
@@ -211,7 +260,10 @@ class SceneGenerator:
         arm = None
         if c.with_arm and ix.arm_base >= 0:
             for _ in range(c.tries):
-                cand = obs.sample_arm(rng, c.speed)
+                k = int(rng.integers(self.targets.points.shape[0]))
+                hit = self.targets.points[k] + self.targets.normals[k] * (
+                    scene.ARM_BALL_RADIUS * rng.uniform(0.4, 0.7))
+                cand = obs.sample_arm(rng, c.speed, hit, self.targets.normals[k])
                 if self._arm_ok(cand):
                     arm = cand
                     break

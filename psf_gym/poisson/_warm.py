@@ -142,17 +142,57 @@ def load_clamped(dst, src, m, lo):
 
 
 @njit(parallel=True, cache=True, fastmath=False)
-def residual_store(x, m, bc, inv_s2, h):
-    """``h = x[1:-1, 1:-1, 1:-1]`` fused with the squared residual norm over the free cells."""
+def residual_store(x, m, bc, inv_s2, h, lo, out):
+    """``h = max(x[1:-1, 1:-1, 1:-1], lo)`` fused with the residual norm of the unclamped x.
+
+    Returns:
+        Squared residual norm over the free cells; ``out[0]`` = number of clamped cells (when
+        > 0 the norm is not that of h and the caller recomputes it).
+    """
     acc = 0.0
+    clamped = 0
     for i in prange(h.shape[0]):
         for j in range(h.shape[1]):
             for k in range(h.shape[2]):
                 p, q, s = i + 1, j + 1, k + 1
                 v = x[p, q, s]
+                if v < lo:
+                    clamped += 1
+                    v = lo
                 h[i, j, k] = v
                 lap = (x[p - 1, q, s] + x[p + 1, q, s] + x[p, q - 1, s] + x[p, q + 1, s]
-                       + x[p, q, s - 1] + x[p, q, s + 1] - 6.0 * v) * inv_s2
+                       + x[p, q, s - 1] + x[p, q, s + 1] - 6.0 * x[p, q, s]) * inv_s2
                 r = m[p, q, s] * (bc - lap)
                 acc += r * r
+    out[0] = clamped
     return acc
+
+
+@njit(cache=True, fastmath=False)
+def restrict_box(x, m, bc, inv_s2, rc, c0, c1):
+    """Restricted residual (8-child mean, as in ``_stencil``) on the coarse cells [c0, c1).
+
+    Args:
+        x, m: Fine padded iterate and mask.
+        bc: Constant right-hand side.
+        inv_s2: 1 / fine spacing^2 [1/m^2].
+        rc: Coarse padded right-hand side (written on the range only).
+        c0, c1: (3,) int padded coarse index ranges (half-open, inside the interior).
+    """
+    nf0, nf1, nf2 = x.shape[0] - 2, x.shape[1] - 2, x.shape[2] - 2
+    for ci in range(c0[0], c1[0]):
+        for cj in range(c0[1], c1[1]):
+            for ck in range(c0[2], c1[2]):
+                acc = 0.0
+                for di in range(2):
+                    i = 2 * ci - 1 + di
+                    for dj in range(2):
+                        j = 2 * cj - 1 + dj
+                        for dk in range(2):
+                            k = 2 * ck - 1 + dk
+                            if i <= nf0 and j <= nf1 and k <= nf2 and m[i, j, k]:
+                                lap = (x[i - 1, j, k] + x[i + 1, j, k] + x[i, j - 1, k]
+                                       + x[i, j + 1, k] + x[i, j, k - 1] + x[i, j, k + 1]
+                                       - 6.0 * x[i, j, k]) * inv_s2
+                                acc += bc - lap
+                rc[ci, cj, ck] = 0.125 * acc

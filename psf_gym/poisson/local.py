@@ -37,18 +37,23 @@ from psf_gym.poisson import _warm as wk
 from psf_gym.poisson._problem import Problem, bad_initial_error
 from psf_gym.poisson.hierarchy import Hierarchy
 
-MARGIN = 10
+MARGIN = 8
 """Dilation of each cluster's bounding box [cells]: the correction decays over a few cells."""
 BLOCK = 8
 """Cluster block size and window size granularity [cells]."""
 MAX_CHANGED_FRACTION = 0.02
 """Above this fraction of changed cells the update is not local: global multigrid instead."""
-MAX_WINDOW_FRACTION = 0.9
+MAX_WINDOW_FRACTION = 0.25
 """Windows covering more than this fraction of the grid: global multigrid instead."""
 WINDOW_SHARE = 0.5
 """Fraction of the global residual budget ``tol · ||f||`` given to the windows together."""
-WINDOW_MAX_CYCLES = 12
+WINDOW_MAX_CYCLES = 2
 """Cycle cap of one window solve (an unconverged window just leaves more to the fallback)."""
+FAR_FIELD = True
+"""Follow the window solves by one coarse-grid correction of the whole grid (see
+:func:`_far_field`): a moved obstacle's correction decays only like a dipole (~1/r^2), so a
+window with a Dirichlet frame leaves a boundary-layer residual of ~1e-3 relative at 8-16 cells
+of margin; the coarse levels (1/8 of the fine cost and less) carry that far field."""
 WINDOW_CACHE = 16
 """Window hierarchies kept (per thread), keyed on the window shape."""
 
@@ -191,6 +196,48 @@ def try_local(prob: Problem, hier: Hierarchy, omega: float) -> LocalOutcome | No
                                           local=False)
         wk.add_window(fine.x, delta, *lo, lo_clamp)
         cycles = max(cycles, it)
-    h = np.empty(prob.shape)
-    rel = math.sqrt(wk.residual_store(fine.x, fine.m, prob.fconst, inv_s2, h)) / prob.fnorm
+    if boxes and FAR_FIELD:
+        hier.build(prob.free, prob.spacing)  # fine mask already patched: rebuilds coarse only
+        if len(hier.levels) > 1:
+            _far_field(prob, hier, boxes, omega)
+            cycles += 1
+    h, rel = _finish(prob, fine, lo_clamp)
     return LocalOutcome(rel <= prob.tol, h, rel, cycles, len(boxes))
+
+
+def _far_field(prob: Problem, hier: Hierarchy, boxes, omega: float) -> None:
+    # One global coarse-grid correction whose right-hand side is the residual restricted from
+    # the windows and a 2-cell layer around them only: elsewhere the residual is that of the
+    # previous solution (negligible against tol), so the full fine restriction pass is skipped.
+    from psf_gym.poisson import _stencil as st
+    from psf_gym.poisson._coarsen import fold_blocked
+    from psf_gym.poisson.hierarchy import FOLD_WEIGHT
+    from psf_gym.poisson.multigrid import NU_POST, _correction_cycle
+
+    fine, coarse = hier.levels[0], hier.levels[1]
+    nc = np.asarray(coarse.shape)
+    coarse.b.fill(0.0)
+    for lo, hi in boxes:
+        c0 = np.maximum((lo - 2) // 2, 0) + 1
+        c1 = np.minimum((hi + 1) // 2 + 1, nc) + 1
+        wk.restrict_box(fine.x, fine.m, prob.fconst, 1.0 / fine.s2, coarse.b, c0, c1)
+    fold_blocked(coarse.b, coarse.m, FOLD_WEIGHT)
+    _correction_cycle(hier.levels, 1, omega)
+    fine.add_prolonged(coarse)
+    dummy = st.dummy_rhs()
+    for _ in range(NU_POST):
+        fine.sweep(dummy, prob.fconst, True, omega)
+
+
+def _finish(prob: Problem, fine, lo_clamp: float) -> tuple[np.ndarray, float]:
+    """Copy the iterate out (clamped at ``lo_clamp``) with its exact global relative residual."""
+    h = np.empty(prob.shape)
+    clamped = np.zeros(1, dtype=np.int64)
+    inv_s2 = 1.0 / fine.s2
+    r2 = wk.residual_store(fine.x, fine.m, prob.fconst, inv_s2, h, lo_clamp, clamped)
+    if clamped[0]:
+        # Rare (over-relaxation can undershoot 0 next to walls): reload the clamped h so that
+        # the residual is that of the returned array.
+        wk.load_clamped(fine.x, h, fine.m, lo_clamp)
+        r2 = wk.residual_store(fine.x, fine.m, prob.fconst, inv_s2, h, lo_clamp, clamped)
+    return h, math.sqrt(r2) / prob.fnorm

@@ -90,7 +90,9 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         if occupancy not in OCCUPANCY_SOURCES:
             raise UnknownOptionError("occupancy", occupancy, OCCUPANCY_SOURCES)
         if on_invalid_action not in INVALID_ACTION_POLICIES:
-            raise UnknownOptionError("on_invalid_action", on_invalid_action, INVALID_ACTION_POLICIES)
+            raise UnknownOptionError(
+                "on_invalid_action", on_invalid_action, INVALID_ACTION_POLICIES
+            )
         for name, value in (("eps", eps), ("resolution", resolution)):
             if not np.isfinite(value) or value <= 0:
                 raise InvalidParameterError(f"{name} must be a finite value > 0 [m], got {value}")
@@ -106,7 +108,7 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.robot = base.robot
         self.samples = self._constrained_samples(self.robot.sample_surface(self.eps), exclude_links)
         lower, upper = (np.asarray(b, dtype=np.float64) for b in base.workspace)
-        shape = tuple(int(round(x)) for x in (upper - lower) / self.resolution)
+        shape = tuple(round(x) for x in (upper - lower) / self.resolution)
         self.grid = VoxelGrid(lower, upper, shape)
         self.dt = float(base.control_dt)
         self.moving = bool(getattr(base, "has_moving_obstacles", False))

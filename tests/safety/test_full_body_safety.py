@@ -24,9 +24,16 @@ DYNAMIC_ADVERSARIES = ("adversarial:still", "adversarial:ee_into_obstacle")
 SEEDS = (0, 1, 2)
 
 
+# The dynamic scene rebuilds the PSF every step: CI runs it on a 4 cm grid (the guarantee
+# holds at any resolution, the margin scales with it); benchmarks/safety_suite.py uses 2 cm.
+RESOLUTION = {CLUTTER: 0.02, DYNAMIC: 0.04}
+
+
 def _episodes(env_id, controllers, filter_on, control, seeds, max_steps):
+    wrapper_kwargs = {"resolution": RESOLUTION[env_id]}
     return [
-        run_episode(env_id, c, filter_on=filter_on, seed=s, control=control, max_steps=max_steps)
+        run_episode(env_id, c, filter_on=filter_on, seed=s, control=control,
+                    max_steps=max_steps, wrapper_kwargs=wrapper_kwargs)
         for c in controllers
         for s in seeds
     ]

@@ -1,0 +1,73 @@
+"""The large safety-violation suite: many seeds, both scenes, both control modes.
+
+Every adversarial controller of :mod:`psf_gym.controllers` runs with the PSF filter on and
+off; safety is judged by the environment's true ``min_distance`` at every physics substep.
+Prints, per scene / control mode / filter setting: episodes, collision episodes, fallback
+steps, smallest true distance reached, and the goal controller's success rate. Writes the
+episodes to a JSON file.
+
+Run: ``python benchmarks/safety_suite.py --seeds 50 [--out reports/safety_suite.json]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from psf_gym.envs import ENV_IDS
+from psf_gym.safety_suite import make_filtered_env, run_episode, summarize
+
+CLUTTER, DYNAMIC = ENV_IDS
+PLAN = {
+    CLUTTER: ("adversarial:ee_into_obstacle", "adversarial:link_to_obstacle",
+              "adversarial:random", "adversarial:sweep", "goal"),
+    DYNAMIC: ("adversarial:still", "adversarial:ee_into_obstacle", "adversarial:random"),
+}
+RESOLUTION = {CLUTTER: 0.02, DYNAMIC: 0.04}
+
+
+def main(seeds: int = 20, controls: tuple[str, ...] = ("kinematic", "dynamic"),
+         out: str | None = None, max_steps: int = 300) -> dict:
+    episodes = []
+    start = time.perf_counter()
+    jobs = [(e, c, f, ctl) for e in PLAN for ctl in controls for f in (True, False)
+            for c in PLAN[e]]
+    for env_id, ctrl_name, filt, control in tqdm(jobs, desc="safety suite"):
+        env = make_filtered_env(env_id, filter_on=filt, control=control,
+                                wrapper_kwargs={"resolution": RESOLUTION[env_id]})
+        for seed in range(seeds):
+            episodes.append(run_episode(env_id, ctrl_name, filter_on=filt, seed=seed,
+                                        control=control, max_steps=max_steps, env=env))
+        env.close()
+    rows = summarize(e for e in episodes if e.controller != "goal")
+    print(f"{'scene':28s} {'control':9s} {'filter':6s} {'episodes':>8s} {'collided':>8s} "
+          f"{'rate':>6s} {'fallback':>8s} {'min dist [m]':>12s}")
+    for r in rows:
+        print(f"{r['env_id']:28s} {r['control']:9s} {r['filter']:6s} {r['episodes']:8d} "
+              f"{r['collision_episodes']:8d} {r['collision_rate']:6.1%} {r['fallback_steps']:8d} "
+              f"{r['min_distance']:12.4f}")
+    goal = summarize(e for e in episodes if e.controller == "goal")
+    for r in goal:
+        print(f"goal controller {r['control']:9s} filter {r['filter']:3s}: success "
+              f"{r['success_rate']:.1%} of {r['episodes']}, collisions {r['collision_episodes']}")
+    result = {"adversarial": rows, "goal": goal, "wall_s": time.perf_counter() - start}
+    if out:
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(json.dumps({**result, "episodes": [e.as_dict() for e in episodes]},
+                                        indent=1))
+    print(f"{len(episodes)} episodes in {result['wall_s']:.0f} s")
+    return result
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("--controls", default="kinematic,dynamic")
+    parser.add_argument("--max-steps", type=int, default=300)
+    parser.add_argument("--out", default=None)
+    a = parser.parse_args()
+    main(a.seeds, tuple(a.controls.split(",")), a.out, a.max_steps)

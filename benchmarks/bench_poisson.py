@@ -4,10 +4,12 @@ Scene: (-1, 1)^2 x (0, 2) m at 100^3 (``--grid 50`` for 50^3), 5 spheres + 5 box
 0.15 m, border cells not free. Figures (medians of many repeats, after compilation):
 
 * cold solve to 1e-6 relative residual: multigrid vs red-black SOR (the paper's, baseline);
-* warm update to 1e-4 after every obstacle moved 1 cm, from the previous 1e-6 solution;
+* warm update to 1e-4 from the previous 1e-6 solution after ONE obstacle or ALL obstacles moved
+  1 cm: the windowed local update (default path) vs the global warm multigrid
+  (``local.ENABLED = False``) vs warm red-black SOR;
 * the torch backend on the CPU at <= 50^3 (and at full size on CUDA when available).
 
-Run: ``python benchmarks/bench_poisson.py [--grid 50] [--repeats N]``.
+Run: ``python benchmarks/bench_poisson.py [--grid 50] [--repeats N] [--threads T]``.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import time
 import numpy as np
 
 from psf_gym import poisson
+from psf_gym.poisson import local
 from psf_gym.poisson.hierarchy import invalidate_cache
 
 INFLATE = 0.15
@@ -86,12 +89,15 @@ def _fallback_occupancy(n: int, shapes) -> np.ndarray:
     return occ
 
 
-def _median_ms(fn, repeats: int) -> tuple[float, object]:
+def _median_ms(fn, repeats: int, setup=None) -> tuple[float, object]:
     out = fn()  # compile / warm caches
     times = []
     for _ in range(repeats):
-        # Every timed solve rebuilds the multigrid hierarchy, as after a real obstacle move.
-        invalidate_cache()
+        if setup is None:
+            # Every timed solve rebuilds the multigrid hierarchy, as after a real obstacle move.
+            invalidate_cache()
+        else:
+            setup()
         t = time.perf_counter()
         out = fn()
         times.append(time.perf_counter() - t)
@@ -104,32 +110,45 @@ def main(grid: int = 100, repeats: int = 21, threads: int | None = None) -> dict
     Args:
         grid: Cells per axis.
         repeats: Timed repeats of the fast cases (SOR and torch use a quarter, at least 3).
-        threads: numba threads (default: numba's default, the core count).
+        threads: numba threads of the Poisson kernels (default: the solver's default, 1).
     """
-    import numba
-
     if threads is not None:
-        numba.set_num_threads(threads)
+        poisson.set_threads(threads)
     spacing = 2.0 / grid
-    free0, free1 = free_mask(grid), free_mask(grid, MOVE)
-    changed = int(np.count_nonzero(free0 != free1))
+    free0 = free_mask(grid)
+    moves = {"all": free_mask(grid, MOVE), "one": free_mask(grid, MOVE, moved=0)}
     ref = poisson.solve(free0, spacing, tol=1e-6)
-    res: dict = {"grid": grid, "free_cells": int(free0.sum()), "changed_cells": changed,
-                 "threads": numba.get_num_threads()}
-
+    res: dict = {"grid": grid, "free_cells": int(free0.sum()), "threads": poisson.get_threads()}
+    for key, free1 in moves.items():
+        res[f"changed_cells_{key}"] = int(np.count_nonzero(free0 != free1))
     slow = max(3, repeats // 4)
 
-    def run(key, reps=repeats, **kw):
-        ms, out = _median_ms(lambda: poisson.solve(**kw), reps)
+    def run(key, reps=repeats, setup=None, **kw):
+        ms, out = _median_ms(lambda: poisson.solve(**kw), reps, setup)
         res[key + "_ms"] = ms
         res[key + "_iterations"] = out.iterations
         res[key + "_residual"] = out.residual
         return ms
 
+    def previous_state():
+        # The dynamic-scene loop: the cached mask is that of the step before the move.
+        poisson.solve(free0, spacing, tol=1e-6, initial=ref.h)
+
     run("cold_multigrid", free=free0, spacing=spacing, tol=1e-6)
     run("cold_sor", slow, free=free0, spacing=spacing, tol=1e-6, method="sor")
-    run("warm_multigrid", free=free1, spacing=spacing, tol=1e-4, initial=ref.h)
-    run("warm_sor", slow, free=free1, spacing=spacing, tol=1e-4, initial=ref.h, method="sor")
+    for key, free1 in moves.items():
+        warm = {"free": free1, "spacing": spacing, "tol": 1e-4, "initial": ref.h}
+        run(f"warm_local_{key}", setup=previous_state, **warm)
+        local.ENABLED = False
+        try:
+            run(f"warm_global_{key}", **warm)
+        finally:
+            local.ENABLED = True
+        res[f"local_speedup_vs_global_{key}"] = (res[f"warm_global_{key}_ms"]
+                                                 / res[f"warm_local_{key}_ms"])
+        res[f"local_speedup_vs_cold_sor_{key}"] = res["cold_sor_ms"] / res[f"warm_local_{key}_ms"]
+    run("warm_sor_all", slow, free=moves["all"], spacing=spacing, tol=1e-4, initial=ref.h,
+        method="sor")
     # torch's whole-grid red-black SOR is a GPU method: on the CPU it is timed at <= 50^3.
     nt = min(grid, 50)
     free_t = free0 if nt == grid else free_mask(nt)
@@ -141,33 +160,34 @@ def main(grid: int = 100, repeats: int = 21, threads: int | None = None) -> dict
         if torch.cuda.is_available():
             run("cold_torch_cuda", free=free0, spacing=spacing, tol=1e-6, method="torch",
                 device="cuda")
-            run("warm_torch_cuda", free=free1, spacing=spacing, tol=1e-4, initial=ref.h,
+            run("warm_torch_cuda", free=moves["all"], spacing=spacing, tol=1e-4, initial=ref.h,
                 method="torch", device="cuda")
     except ImportError:
         pass
     res["cold_speedup_vs_sor"] = res["cold_sor_ms"] / res["cold_multigrid_ms"]
-    res["warm_speedup_vs_sor"] = res["warm_sor_ms"] / res["warm_multigrid_ms"]
     _print(res, repeats)
     return res
 
 
 def _print(res: dict, repeats: int) -> None:
     n = res["grid"]
-    print(f"Poisson solve, {n}^3 grid, {res['free_cells']} free cells, {res['threads']} threads, "
-          f"{res['changed_cells']} cells change on a 1 cm move; "
-          f"median of {repeats} (SOR/torch: fewer)")
+    print(f"Poisson solve, {n}^3 grid, {res['free_cells']} free cells, {res['threads']} "
+          f"thread(s); a 1 cm move changes {res['changed_cells_one']} (one obstacle) / "
+          f"{res['changed_cells_all']} (all) cells; median of {repeats} (SOR/torch: fewer)")
     print(f"{'case':<22}{'median [ms]':>12}{'iters':>8}{'residual':>11}")
     for key in [k[:-3] for k in res if k.endswith("_ms")]:
         print(f"{key:<22}{res[key + '_ms']:>12.2f}{res[key + '_iterations']:>8d}"
               f"{res[key + '_residual']:>11.1e}")
-    print(f"cold: multigrid is {res['cold_speedup_vs_sor']:.1f}x faster than red-black SOR; "
-          f"warm: {res['warm_speedup_vs_sor']:.1f}x")
+    print(f"cold: multigrid is {res['cold_speedup_vs_sor']:.1f}x faster than red-black SOR")
+    for key in ("one", "all"):
+        print(f"warm, {key} moved: local update {res[f'local_speedup_vs_global_{key}']:.2f}x vs "
+              f"global warm multigrid, {res[f'local_speedup_vs_cold_sor_{key}']:.1f}x vs cold SOR")
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--grid", type=int, default=100, help="cells per axis (default 100)")
     ap.add_argument("--repeats", type=int, default=21, help="timed repeats per case")
-    ap.add_argument("--threads", type=int, default=None, help="numba threads")
+    ap.add_argument("--threads", type=int, default=None, help="Poisson kernel threads")
     args = ap.parse_args()
     main(args.grid, args.repeats, args.threads)

@@ -282,9 +282,19 @@ class SafetyFunction:
         val, grad, _ = self._run(points, False)
         return val, grad
 
+    #: Bound [m/s] on the normal speed of the zero level set (moving obstacles). When > 0,
+    #: :meth:`query` reports ``min(∂h/∂t, -boundary_speed·|∇h|)``: a boundary closing in at
+    #: speed c lowers h near it at the rate ``c·|∇h|``, whatever the finite-difference
+    #: estimate of ∂h/∂t (one solve behind) says. It is the worst case a CBF must expect.
+    boundary_speed: float = 0.0
+
     def query(self, points) -> FieldQuery:
         """Value, gradient and ∂h/∂t at world points (N, 3) [m] in one pass."""
-        return FieldQuery(*self._run(points, True))
+        val, grad, rate = self._run(points, True)
+        if self.boundary_speed > 0.0:
+            worst = -self.boundary_speed * np.sqrt(np.einsum("ij,ij->i", grad, grad))
+            np.minimum(rate, worst, out=rate)
+        return FieldQuery(val, grad, rate)
 
     def gradient_bound(self) -> float:
         """Upper bound on ``|∇h|`` [per m] over all space, from the coefficients.

@@ -17,7 +17,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import psf_gym.envs
-from psf_gym.envs import ENV_IDS, fr3_reach
+from psf_gym.envs import ENV_IDS, fr3_reach, obstacles
+from psf_gym.envs.distance import geom_set_distance
 from psf_gym.envs.observation import nearest_obstacle_points
 from psf_gym.envs.task import solve_ik
 from psf_gym.errors import InvalidInputError, PSFError
@@ -470,3 +471,115 @@ def test_invalid_options():
         fr3_reach.FR3ReachClutterEnv(control="dynamic", control_dt=0.005)
     with pytest.raises(PSFError):
         fr3_reach.FR3ReachDynamicEnv(speed=-1.0)
+
+
+# -- moving obstacles come at the arm ---------------------------------------------------------
+@pytest.mark.parametrize("seed", range(4))
+def test_still_arm_is_struck_by_a_moving_obstacle(seed):
+    """Held at q_home (zero action), the FR3 is hit within 2.5 s; the static obstacles are
+    >= 0.25 m away and the arm does not move, so the hit is by a moving obstacle."""
+    e = fr3_reach.FR3ReachDynamicEnv()
+    e.reset(seed=seed)
+    static = _static_ids(e)[1:]  # the table is exempt from the start clearance
+    if static.size:
+        assert geom_set_distance(e.model, e.data, e.robot_geom_ids, static, 1.0) >= 0.25 - 1e-9
+    hit = False
+    for _ in range(250):
+        _, _, _, _, info = e.step(np.zeros(7))
+        hit = hit or info["collision"]
+    np.testing.assert_array_equal(e.joint_positions(), e.limits.q_home)
+    assert hit
+    e.close()
+
+
+def test_every_moving_obstacle_is_aimed_at_the_fr3():
+    """Each sphere and the arm's ball overlap the FR3 held at q_home at their strike time, the
+    spheres within 2.5 s, and start >= 0.25 m away from it (checked with MuJoCo directly)."""
+    e = fr3_reach.FR3ReachDynamicEnv()
+    m, ix = e.model, e.index
+    for seed in range(3):
+        e.reset(seed=seed)
+        o = e.obstacles
+        probe = mujoco.MjData(m)
+        probe.qpos[ix.qpos] = e.limits.q_home
+        for i, sphere in enumerate(o.moving):
+            assert sphere.strike_time is not None and 0.5 < sphere.strike_time <= 2.5
+            for t, far in ((0.0, True), (sphere.strike_time, False)):
+                probe.mocap_pos[ix.moving_mocap[i]] = sphere.path.at(t)
+                mujoco.mj_kinematics(m, probe)
+                d = geom_set_distance(m, probe, ix.robot_geoms, [ix.moving[i]], 1.0)
+                assert d >= 0.25 - 1e-9 if far else d < 0.0
+        assert o.arm is not None and o.arm.strike_time is not None
+        for t, far in ((0.0, True), (o.arm.strike_time, False)):
+            probe.qpos[ix.arm_qpos] = o.arm.joints.at(t)
+            mujoco.mj_kinematics(m, probe)
+            d = geom_set_distance(m, probe, ix.robot_geoms, ix.arm_geoms, 1.0)
+            assert d >= 0.25 - 1e-9 if far else d < 0.0
+    e.close()
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.05, 0.4))
+def test_strike_path_reaches_its_target_within_the_speed_bound(seed, speed):
+    rng = np.random.default_rng(seed)
+    pts = rng.uniform(-0.5, 0.5, size=(5, 3))
+    nrm = rng.normal(size=(5, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    sphere = obstacles.sample_moving_sphere(rng, speed, obstacles.StrikeTargets(pts, nrm))
+    p = sphere.path
+    # the target vertex lies inside the sphere at the strike time, which is the near extreme
+    assert np.min(np.linalg.norm(pts - p.at(sphere.strike_time), axis=1)) < sphere.radius
+    assert sphere.path.speed_bound() <= speed + 1e-12
+    times = np.linspace(0.0, 20.0, 4001)
+    v = np.linalg.norm(p.rate(times), axis=1)
+    assert v.max() <= p.speed_bound() + 1e-12
+    # rate is the derivative of at (central differences)
+    fd = (p.at(times + 1e-6) - p.at(times - 1e-6)) / 2e-6
+    np.testing.assert_allclose(fd, p.rate(times), atol=1e-6)
+
+
+def test_strike_path_analytic():
+    hit, retreat = np.array([0.5, 0.1, 0.6]), np.array([0.0, 0.2, 0.0])
+    p = obstacles.strike_path(hit, retreat, 1.5, 2.0)
+    np.testing.assert_allclose(p.at(2.0), hit, atol=1e-15)
+    np.testing.assert_allclose(p.rate(2.0), 0.0, atol=1e-15)
+    np.testing.assert_allclose(p.at(2.0 + np.pi / 1.5), hit + 2 * retreat, atol=1e-12)
+    assert p.speed_bound() == pytest.approx(0.3)
+    side = obstacles.strike_path(hit, retreat, 1.5, 2.0, np.array([[0.1, 0, 0]]), [0.5])
+    np.testing.assert_allclose(side.at(2.0), hit, atol=1e-15)
+    np.testing.assert_allclose(side.rate(2.0), [0.05, 0, 0], atol=1e-15)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.floats(0.05, 0.4))
+def test_aimed_arm_ball_reaches_the_hit_point(seed, speed):
+    """The ball (MuJoCo FK) is at ``hit`` at the strike time, the speed bound holds and the
+    ball's Jacobian used for aiming matches finite differences."""
+    e = _arm_env()
+    m, ix = e.model, e.index
+    rng = np.random.default_rng(seed)
+    beta = rng.uniform(-np.pi, np.pi)
+    hit = np.array([0.55 * np.cos(beta), 0.55 * np.sin(beta), rng.uniform(0.4, 0.8)])
+    away = np.array([np.cos(beta), np.sin(beta), 0.0])
+    arm = obstacles.sample_arm(rng, speed, hit, away)
+    assert arm.speed_bound() <= speed + 1e-12
+    probe = mujoco.MjData(m)
+    m.body_pos[ix.arm_base] = arm.mount
+    probe.qpos[ix.arm_qpos] = arm.joints.at(arm.strike_time)
+    mujoco.mj_kinematics(m, probe)
+    np.testing.assert_allclose(probe.geom_xpos[m.geom("obstacle_arm_ball").id], hit, atol=1e-9)
+    q = arm.joints.at(0.3)
+    ball, jac = obstacles._arm_ball(arm.mount, q)
+    fd = np.column_stack([(obstacles._arm_ball(arm.mount, q + h)[0]
+                           - obstacles._arm_ball(arm.mount, q - h)[0]) / 2e-6
+                          for h in np.eye(3) * 1e-6])
+    np.testing.assert_allclose(jac, fd, atol=1e-7)
+    probe.qpos[ix.arm_qpos] = q
+    mujoco.mj_kinematics(m, probe)
+    np.testing.assert_allclose(probe.geom_xpos[m.geom("obstacle_arm_ball").id], ball, atol=1e-9)
+
+
+def _arm_env():
+    if "arm" not in _BB:
+        _BB["arm"] = fr3_reach.FR3ReachDynamicEnv()
+    return _BB["arm"]

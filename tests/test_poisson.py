@@ -261,3 +261,141 @@ def test_property_random_masks(shape, density, seed, method):
         assert residual_rel(out.h, free, 0.02, -1.0) <= 1.01 * tol
         ref = direct_solve(free, 0.02)
         assert np.max(np.abs(out.h - ref)) <= 1e-6 * np.max(ref)
+
+
+# --- windowed (local) warm update -------------------------------------------------------------
+
+
+def two_spheres(n=56, shift=0.0, radius=0.07):
+    """Unit box, border blocked, two small spheres; the first one moved by ``shift`` [m] in x."""
+    s = 1.0 / n
+    c = (np.arange(n) + 0.5) * s
+    x, y, z = np.meshgrid(c, c, c, indexing="ij")
+    occ = (x - 0.3 - shift) ** 2 + (y - 0.5) ** 2 + (z - 0.45) ** 2 < radius**2
+    occ |= (x - 0.7) ** 2 + (y - 0.4) ** 2 + (z - 0.6) ** 2 < radius**2
+    free = ~occ
+    free[[0, -1]] = False
+    free[:, [0, -1]] = False
+    free[:, :, [0, -1]] = False
+    return free, s
+
+
+@pytest.fixture
+def local_spy(monkeypatch):
+    """Records every outcome of the windowed update (None = it did not apply)."""
+    from psf_gym.poisson import local
+
+    seen = []
+    real = local.try_local
+
+    def spy(prob, hier, omega):
+        out = real(prob, hier, omega)
+        seen.append(out)
+        return out
+
+    monkeypatch.setattr(local, "try_local", spy)
+    return seen
+
+
+def check_warm(out, free, s, ref, tol):
+    assert np.all(out.h[~free] == 0.0) and np.all(out.h >= 0.0)
+    rel = residual_rel(out.h, free, s, -1.0)
+    assert out.residual == pytest.approx(rel, rel=1e-6, abs=1e-14)
+    assert out.converged and rel <= tol
+    # Error ~ residual / smallest eigenvalue: 1e-3 at tol 1e-4 (the brief), ~tol / 3 above.
+    assert np.max(np.abs(out.h - ref)) <= max(1e-3, tol / 3.0) * np.max(ref)
+
+
+@pytest.mark.parametrize("tol", [1e-4, 1e-2])
+def test_local_update_matches_full_solve(local_spy, tol):
+    free0, s = two_spheres()
+    free1, _ = two_spheres(shift=0.5 / 56)
+    prev = solve(free0, s, tol=1e-8)
+    ref = solve(free1, s, tol=1e-10).h  # cold: full multigrid, no warm state used
+    solve(free0, s, initial=prev.h, tol=1e-8)  # cached mask = free0 again
+    local_spy.clear()
+    out = solve(free1, s, initial=prev.h, tol=tol)
+    check_warm(out, free1, s, ref, tol)
+    assert len(local_spy) == 1 and local_spy[0] is not None and local_spy[0].windows == 1
+    if tol >= 1e-2:  # loose enough for the windows + one coarse correction alone
+        assert local_spy[0].done and out.iterations == local_spy[0].iterations
+
+
+def test_local_update_blocked_cells_zeroed_and_nonnegative():
+    free0, s = two_spheres()
+    prev = solve(free0, s, tol=1e-8)
+    free1 = free0.copy()
+    free1[10:14, 20:24, 20:24] = False  # a new obstacle where h was large
+    out = solve(free1, s, initial=prev.h, tol=1e-4)
+    check_warm(out, free1, s, solve(free1, s, tol=1e-10).h, 1e-4)
+    assert np.all(out.h[10:14, 20:24, 20:24] == 0.0)
+
+
+def test_local_update_falls_back_for_large_change(local_spy):
+    free0, s = two_spheres(radius=0.07)
+    free1, _ = two_spheres(radius=0.3)  # most of the grid changes state
+    prev = solve(free0, s, tol=1e-8)
+    local_spy.clear()
+    out = solve(free1, s, initial=prev.h, tol=1e-6)
+    assert local_spy == [None]
+    ref = solve(free1, s, tol=1e-10).h
+    check_warm(out, free1, s, ref, 1e-6)
+
+
+def test_local_update_sequence_of_moves():
+    n = 48
+    free, s = two_spheres(n)
+    h = solve(free, s, tol=1e-6).h
+    for step in range(1, 21):
+        free, _ = two_spheres(n, shift=0.3 * step / n)
+        out = solve(free, s, initial=h, tol=1e-4)
+        assert out.converged and np.all(out.h[~free] == 0.0) and np.all(out.h >= 0.0)
+        assert residual_rel(out.h, free, s, -1.0) <= 1e-4
+        h = out.h
+    ref = solve(free, s, tol=1e-10).h
+    assert np.max(np.abs(h - ref)) <= 1e-3 * np.max(ref)
+
+
+def test_unrelated_initial_still_correct():
+    free0, s = two_spheres()
+    free1, _ = two_spheres(shift=1.0 / 56)
+    solve(free0, s, tol=1e-8)  # cache: free0
+    ref = solve(free1, s, tol=1e-10).h
+    rng = np.random.default_rng(0)
+    for initial in (np.zeros(free1.shape), rng.random(free1.shape), -ref):
+        solve(free0, s, tol=1e-8)
+        out = solve(free1, s, initial=initial, tol=1e-6)
+        assert out.converged and out.residual <= 1e-6
+        assert out.residual == pytest.approx(residual_rel(out.h, free1, s, -1.0), rel=1e-6)
+        assert np.all(out.h[~free1] == 0.0)
+        assert np.max(np.abs(out.h - ref)) <= 1e-5 * np.max(ref)
+
+
+def test_window_boxes_cover_margin_and_merge():
+    from psf_gym.poisson.local import BLOCK, window_boxes
+
+    shape = (60, 50, 40)
+    idx = np.array([[5, 5, 5], [6, 7, 5], [50, 40, 30]])
+    boxes = window_boxes(idx, shape, margin=3)
+    assert len(boxes) == 2
+    for lo, hi in boxes:
+        size = hi - lo
+        assert np.all(lo >= 0) and np.all(hi <= shape)
+        assert np.all((size % BLOCK == 0) | (size == np.asarray(shape)))
+    for c in idx:  # every changed cell with its margin (clipped) is inside one box
+        assert any(np.all(lo <= np.maximum(c - 3, 0)) and np.all(np.minimum(c + 4, shape) <= hi)
+                   for lo, hi in boxes)
+    merged = window_boxes(np.array([[5, 5, 5], [12, 5, 5]]), shape, margin=3)
+    assert len(merged) == 1
+    assert window_boxes(np.zeros((0, 3), dtype=np.int64), shape) == []
+
+
+def test_thread_setting():
+    from psf_gym.poisson import get_threads, set_threads
+
+    old = get_threads()
+    with pytest.raises(InvalidParameterError, match="threads"):
+        set_threads(0)
+    set_threads(1)
+    assert get_threads() == 1
+    set_threads(old)

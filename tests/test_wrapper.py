@@ -36,8 +36,8 @@ def _toward_obstacle(env) -> np.ndarray:
 def test_info_has_documented_safety_fields(env):
     _, info = env.reset(seed=0)
     assert info["psf"]["h_min"] > 0.0
-    _, reward, _, _, info = env.step(env.action_space.sample())
-    assert PSF_KEYS <= set(info["psf"])
+    _, _reward, _, _, info = env.step(env.action_space.sample())
+    assert set(info["psf"]) >= PSF_KEYS
     assert set(info["psf"]["time_ms"]) == {"occupancy", "buffer", "poisson", "qp", "total"}
     assert {"cost", "min_distance", "collision", "reward_raw"} <= set(info)
     assert info["psf"]["h"].shape == (len(env.samples.link),)

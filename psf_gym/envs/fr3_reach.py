@@ -33,9 +33,13 @@ class FR3ReachClutterEnv(FR3ReachEnv):
 class FR3ReachDynamicEnv(FR3ReachEnv):
     """Reach while 3 spheres and a ball-carrying arm move (every point at <= ``speed`` m/s).
 
-    Moving obstacles stay outside a cylinder of radius 0.4 m and height 0.75 m around the base
-    axis, where only joints 1–2 act and no control can evade them (paper, end of §IV.C); 0–2
-    static obstacles are added as well.
+    The moving obstacles come at the arm: each one's path passes through a target point on the
+    FR3's links 5–7 or hand at ``q_home`` (a robot that stays still is hit; at 0.3 m/s the
+    spheres reach their targets 1.7–2.3 s into the episode, the arm's ball after ~2.5–7 s) and
+    then keeps oscillating through that region (see :mod:`.generation`, :mod:`.obstacles`).
+    They stay outside a cylinder of radius 0.4 m and height 0.75 m around the base axis, where
+    only joints 1–2 act and no control can evade them (paper, end of §IV.C); 0–2 static
+    obstacles are added as well.
 
     Args:
         speed: Bound on the speed of every moving obstacle point [m/s].

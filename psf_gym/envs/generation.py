@@ -13,10 +13,10 @@ A scene is generated from the env's ``np_random`` only, in this order:
 3. **Moving spheres and the arm** come at the FR3: each aims at a target point, a vertex of the
    collision meshes of ``STRIKE_BODIES`` (fr3_link5–7, hand) at ``q_home`` outside the moving
    keep-out cylinder, and is kept only if at its ``strike_time`` (at 0.3 m/s: 1.7–2.3 s for the
-   spheres, ~2.5–6 s for the arm, whose speed bound is looser) it overlaps the FR3 held at
-   ``q_home``,
-   its speed bound is ``<= speed``, at ``t = 0`` it is ``>= start_clearance``
-   from the FR3 at ``q_home`` and, on the whole path sampled every ``check_dt`` over
+   spheres, ~2.5–7 s for the arm, whose speed bound is looser; at most ``max_strike_time``) it
+   overlaps the FR3 held at ``q_home``, its speed bound is ``<= speed``, at ``t = 0`` it is
+   ``>= start_clearance`` from the FR3 at ``q_home`` and, on the whole path sampled every
+   ``check_dt`` over
    ``[0, horizon]`` (padded by speed bound x check_dt / 2, so the guarantee also holds between
    samples), it stays outside the moving keep-out cylinder ``keepout_moving`` (the region around
    the base where only joints 1–2 act and no control can evade, paper end of §IV.C), ``>=
@@ -27,7 +27,9 @@ The table is exempt from ``start_clearance``: the FR3 stands on it (fr3_link1 is
 it at every joint-1 angle). The witness ``q_goal`` is checked against static obstacles only:
 moving ones may pass through it, which is what the policy (and the filter) must handle.
 Candidates that fail are resampled (``tries`` per slot; a slot whose candidates all fail stays
-empty, which the default ranges make rare).
+empty, which the default ranges make rare). Where the goal lies so close to the FR3 at
+``q_home`` that no target point keeps ``goal_margin``, or ``tries`` aimed candidates all fail, a
+moving slot takes up to ``tries`` unaimed candidates (a random smooth path, ``strike_time`` None).
 """
 
 from __future__ import annotations
@@ -68,6 +70,7 @@ class GenerationConfig:
     keepout_static: tuple[float, float] = (0.3, 0.6)  # (radius, height)
     keepout_moving: tuple[float, float] = (0.4, 0.75)
     horizon: float = 30.0
+    max_strike_time: float = 10.0  # aimed obstacles must reach their target by then
     check_dt: float = 0.05
     tries: int = 40
 
@@ -123,6 +126,12 @@ class SceneGenerator:
         r_k, z_k = self.config.keepout_moving
         out = (np.hypot(p[:, 0], p[:, 1]) >= r_k) | (p[:, 2] >= z_k)
         return obs.StrikeTargets(p[out], n[out])
+
+    def _targets_clear_of(self, goal: np.ndarray, radius: float) -> obs.StrikeTargets:
+        """Targets that an obstacle of ``radius`` [m] can strike outside the goal margin."""
+        t = self.targets
+        keep = np.linalg.norm(t.points - goal, axis=1) >= self.config.goal_margin + 2 * radius
+        return obs.StrikeTargets(t.points[keep], t.normals[keep])
 
     def _strikes(self, geoms, t: float, mid: int = -1, pos=None, arm_q=None) -> bool:
         """Whether ``geoms`` at time ``t`` [s] overlap the FR3 held at ``q_home``."""
@@ -180,9 +189,10 @@ class SceneGenerator:
             return False
         if np.min(p[:, 2]) < pad + 0.02 or np.max(np.abs(p[:, :2])) > 1.0 - pad:
             return False
-        if sphere.path.speed_bound() > c.speed or (
-                sphere.strike_time is not None and not self._strikes(
-                    [gid], sphere.strike_time, mid, sphere.path.at(sphere.strike_time))):
+        t_hit = sphere.strike_time
+        if sphere.path.speed_bound() > c.speed or (t_hit is not None and (
+                t_hit > c.max_strike_time
+                or not self._strikes([gid], t_hit, mid, sphere.path.at(t_hit)))):
             return False
         self._home.mocap_pos[mid] = p[0]
         self._kin()
@@ -192,10 +202,10 @@ class SceneGenerator:
     def _arm_ok(self, arm: obs.ArmMotion) -> bool:
         c, m, ix, d = self.config, self.model, self.index, self._home
         m.body_pos[ix.arm_base] = arm.mount
-        if arm.speed_bound() > c.speed:
-            return False
-        if arm.strike_time is not None and not self._strikes(
-                ix.arm_geoms, arm.strike_time, arm_q=arm.joints.at(arm.strike_time)):
+        t_hit = arm.strike_time
+        if arm.speed_bound() > c.speed or (t_hit is not None and (
+                t_hit > c.max_strike_time
+                or not self._strikes(ix.arm_geoms, t_hit, arm_q=arm.joints.at(t_hit)))):
             return False
         pad = arm.speed_bound() * c.check_dt / 2
         qs = arm.joints.at(self._times)
@@ -248,10 +258,12 @@ class SceneGenerator:
         r_k, z_k = c.keepout_moving
         self._set_probe(ix.probe_keepout, "cylinder", (r_k, z_k / 2), (0, 0, z_k / 2))
         moving: list[obs.MovingSphere] = []
+        targets = self._targets_clear_of(goal, 0.04)  # the smallest sphere radius
         for i in range(min(c.n_moving, ix.moving.size)):
             gid, mid = int(ix.moving[i]), int(ix.moving_mocap[i])
-            for _ in range(c.tries):
-                cand = obs.sample_moving_sphere(rng, c.speed, self.targets)
+            for k in range(2 * c.tries):  # aimed first; unaimed if the goal leaves no target
+                aim = k < c.tries and targets.points.shape[0] > 0
+                cand = obs.sample_moving_sphere(rng, c.speed, targets if aim else None)
                 scene.set_geom(m, gid, "sphere", (cand.radius,), (0.0, 0.0, 0.0))
                 if self._sphere_ok(cand, goal, gid, mid):
                     moving.append(cand)
@@ -259,16 +271,20 @@ class SceneGenerator:
             self._home.mocap_pos[mid] = (0.0, 0.0, -12.0 - i)
         arm = None
         if c.with_arm and ix.arm_base >= 0:
-            for _ in range(c.tries):
-                k = int(rng.integers(self.targets.points.shape[0]))
-                hit = self.targets.points[k] + self.targets.normals[k] * (
-                    scene.ARM_BALL_RADIUS * rng.uniform(0.4, 0.7))
-                cand = obs.sample_arm(rng, c.speed, hit, self.targets.normals[k])
+            targets = self._targets_clear_of(goal, scene.ARM_BALL_RADIUS)
+            for k in range(2 * c.tries):  # aimed first; unaimed if the goal leaves no target
+                if k < c.tries and targets.points.shape[0]:
+                    j = int(rng.integers(targets.points.shape[0]))
+                    hit = targets.points[j] + targets.normals[j] * (
+                        scene.ARM_BALL_RADIUS * rng.uniform(0.4, 0.7))
+                    cand = obs.sample_arm(rng, c.speed, hit, targets.normals[j])
+                else:
+                    cand = obs.sample_arm(rng, c.speed)
                 if self._arm_ok(cand):
                     arm = cand
                     break
             if arm is None:
-                raise SceneGenerationError(f"no admissible arm motion in {c.tries} samples")
+                raise SceneGenerationError(f"no admissible arm motion in {2 * c.tries} samples")
         result = obs.ObstacleSet(tuple(static), tuple(moving), arm)
         obs.write_static(m, ix, result)
         self._set_probe(ix.probe_goal, "sphere", (c.goal_margin,), goal)

@@ -226,8 +226,8 @@ def sample_arm(rng: np.random.Generator, speed: float, hit: np.ndarray | None = 
     """Arm mounted 1.1–1.3 m from the FR3 base; every arm point moves at <= ``speed`` [m/s].
 
     With ``hit`` (3,) [m] and ``away`` (3,) (unit, out of the FR3's surface) the ball centre
-    strikes ``hit`` (as :func:`sample_moving_sphere`, in joint space): it starts 0.35–0.42 m
-    back along a joint direction that moves it within 60 deg of ``away``, and reaches ``hit``
+    strikes ``hit`` (as :func:`sample_moving_sphere`, in joint space): it starts 0.36–0.44 m
+    back along a joint direction that moves it within 45 deg of ``away``, and reaches ``hit``
     at ``strike_time``. Without, the ball oscillates about a point
     0.55–0.8 m from the FR3's base axis (0.3–0.9 m high).
     """
@@ -256,18 +256,18 @@ def sample_arm(rng: np.random.Generator, speed: float, hit: np.ndarray | None = 
         scale = speed * rng.uniform(0.6, 1.0) / motion.speed_bound()
         return motion._replace(joints=joints._replace(amplitudes=joints.amplitudes * scale))
     # Joint directions ``dq`` per unit ball speed; ARM_REACH @ |dq| bounds the arm's speed per
-    # unit ball speed. Of 16 random ones, take the tightest bound among those retreating from
-    # the FR3 (within 60 deg of ``away``), so that the ball strikes soon.
-    dqs = rng.normal(size=(16, 3))
-    ball_vel = dqs @ _arm_ball(mount, centre)[1].T  # (16, 3)
+    # unit ball speed. Of 64 random ones, take the tightest bound among those retreating from
+    # the FR3 (within 45 deg of ``away``), so that the ball strikes soon.
+    dqs = rng.normal(size=(64, 3))
+    ball_vel = dqs @ _arm_ball(mount, centre)[1].T  # (64, 3)
     gain = np.linalg.norm(ball_vel, axis=1)
     dqs, ways = dqs / gain[:, None], ball_vel / gain[:, None]
     ratio = np.abs(dqs) @ ARM_REACH
-    k = int(np.argmin(np.where(ways @ away >= 0.5, ratio, np.inf)))
-    if not np.isfinite(ratio[k]) or ways[k] @ away < 0.5:  # none retreats: the generator rejects
+    k = int(np.argmin(np.where(ways @ away >= 0.7, ratio, np.inf)))
+    if not np.isfinite(ratio[k]) or ways[k] @ away < 0.7:  # none retreats: the generator rejects
         k = int(np.argmax(ways @ away))
     v = speed * rng.uniform(0.9, 1.0)
-    amp, omega, t_hit = _strike_timing(rng, rng.uniform(0.35, 0.42), 0.9 * v / ratio[k])
+    amp, omega, t_hit = _strike_timing(rng, rng.uniform(0.36, 0.44), 0.9 * v / ratio[k])
     dq = dqs[k]
     side = _side_terms(rng, dq, 0.1 * v, lambda u: float(ARM_REACH @ np.abs(u)))
     return ArmMotion(mount, strike_path(centre, amp * dq, omega, t_hit, *side), t_hit)

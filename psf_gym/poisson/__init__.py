@@ -2,7 +2,8 @@
 
 One entry point, :func:`solve`, over three backends: geometric multigrid (numba, the default),
 red-black SOR (numba, the paper's method) and a torch backend (CUDA when available). The solver
-knows nothing of geometry: it takes a boolean ``free`` mask.
+knows nothing of geometry: it takes a boolean ``free`` mask. The numba kernels run on
+:func:`get_threads` threads (default 1, robust on a loaded machine; see ``_threads``).
 """
 
 from __future__ import annotations
@@ -47,7 +48,11 @@ def solve(
         forcing: Constant or (nx, ny, nz) array ``f`` [unit of h / m^2]; values on non-free cells
             are ignored. Must be finite.
         initial: Optional (nx, ny, nz) warm start (e.g. the previous solve's ``h``); its values
-            on non-free cells are ignored. Must be finite.
+            on non-free cells are ignored. Must be finite. With multigrid and constant forcing
+            the solver diffs ``free`` against the mask of its previous solve of this shape
+            (thread-local state) and re-solves only windows around the changed cells
+            (:mod:`psf_gym.poisson.local`); ``initial`` stays authoritative and the reported
+            residual is always recomputed over the whole grid, so any ``initial`` is safe.
         tol: Target relative residual ``||Δh - f||_2 / ||f||_2`` over the free cells.
         method: ``"multigrid"`` (default), ``"sor"``, ``"torch"`` or ``"auto"``.
         max_iter: Cap on multigrid cycles / SOR sweeps (None = backend default). When it is hit

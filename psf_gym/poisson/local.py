@@ -10,8 +10,10 @@ near the changed cells. The update
 3. loads ``initial`` (h = 0 on blocked cells and, for f < 0, negative values clamped to 0) and,
    per window, solves the correction ``A_W δ = r_W`` by multigrid with δ = 0 on the window's
    frame (the current h outside the window is Dirichlet data), to
-   ``||r_W|| <= WINDOW_SHARE · tol · ||f|| / sqrt(#windows)``; ``h += δ``, clamped at 0 for f < 0;
-4. computes the *global* relative residual ``||f - A h||_2 / ||f||_2`` over all free cells of the
+   ``||r_W|| <= WINDOW_SHARE · tol · ||f|| / sqrt(#windows)`` or :data:`WINDOW_MAX_CYCLES`;
+   ``h += δ``, clamped at 0 for f < 0;
+4. applies one global coarse-grid correction for the far field (:data:`FAR_FIELD`);
+5. computes the *global* relative residual ``||f - A h||_2 / ||f||_2`` over all free cells of the
    returned h from scratch, fused with the copy into the output array. It is exact (no stored
    residual field, no bound), so a stale or unrelated ``initial`` can never be reported as
    converged: it just fails the test and the caller continues with global V-cycles.
@@ -37,14 +39,17 @@ from psf_gym.poisson import _warm as wk
 from psf_gym.poisson._problem import Problem, bad_initial_error
 from psf_gym.poisson.hierarchy import Hierarchy
 
+ENABLED = True
+"""Set False to force the global warm multigrid (benchmark baseline, debugging)."""
 MARGIN = 8
 """Dilation of each cluster's bounding box [cells]: the correction decays over a few cells."""
 BLOCK = 8
 """Cluster block size and window size granularity [cells]."""
 MAX_CHANGED_FRACTION = 0.02
 """Above this fraction of changed cells the update is not local: global multigrid instead."""
-MAX_WINDOW_FRACTION = 0.25
-"""Windows covering more than this fraction of the grid: global multigrid instead."""
+MAX_WINDOW_FRACTION = 0.2
+"""Windows covering more than this fraction of the grid: global multigrid instead (measured: at
+~25% the window work costs about the global V-cycle it saves)."""
 WINDOW_SHARE = 0.5
 """Fraction of the global residual budget ``tol · ||f||`` given to the windows together."""
 WINDOW_MAX_CYCLES = 2
@@ -67,7 +72,8 @@ class LocalOutcome(NamedTuple):
         done: True when ``residual <= tol``: ``h`` is the final answer.
         h: (nx, ny, nz) copy of the iterate (also left padded in the hierarchy's level 0).
         residual: Global relative residual of ``h`` (exact, see module docstring).
-        iterations: Largest cycle count over the windows (0 without windows).
+        iterations: Largest cycle count over the windows, +1 for the far-field correction
+            (0 without windows).
         windows: Number of windows solved.
     """
 
@@ -163,8 +169,9 @@ def try_local(prob: Problem, hier: Hierarchy, omega: float) -> LocalOutcome | No
 
     prev = hier.last_free
     fine = hier.levels[0] if hier.levels else None
-    if (prob.initial is None or prob.forcing is not None or prob.fnorm == 0.0 or prev is None
-            or fine is None or fine.spacing != prob.spacing or prob.max_iter == 0):
+    if (not ENABLED or prob.initial is None or prob.forcing is not None or prob.fnorm == 0.0
+            or prev is None or fine is None or fine.spacing != prob.spacing
+            or prob.max_iter == 0):
         return None
     size = int(np.prod(prob.shape))
     idx = np.empty((int(MAX_CHANGED_FRACTION * size) + 16, 3), dtype=np.int64)

@@ -140,10 +140,13 @@ def solve_multigrid(
         b0, bc = fine.b, 0.0
         st.load_padded(fine.b, prob.forcing, fine.m)
     h = np.empty(prob.shape)
-    if prob.initial is not None and not loaded:
-        bad = st.load_padded(fine.x, prob.initial, fine.m)
-        if bad:
-            raise bad_initial_error(bad)
+    if prob.initial is not None:
+        if not loaded:
+            bad = st.load_padded(fine.x, prob.initial, fine.m)
+            if bad:
+                raise bad_initial_error(bad)
+        # Also after a failed windowed update: ``initial`` may come from another mask than the
+        # cached one, and its zero pattern shows where.
         _relax_changed(prob, fine, b0, bc, const)
     if prob.fnorm == 0.0:
         # f = 0 on the free set: the unique solution is h = 0.

@@ -113,6 +113,7 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.dt = float(base.control_dt)
         self.moving = bool(getattr(base, "has_moving_obstacles", False))
         speed = float(getattr(base, "obstacle_speed_bound", 0.0)) if self.moving else 0.0
+        self.obstacle_speed = speed
         # Obstacles may move by speed·dt before the next rebuild: add it to the clearance.
         self.motion_allowance = speed * self.dt
         self.pipeline = PSFPipeline(
@@ -155,6 +156,9 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self._last_times = self.pipeline.build(
             self.occupancy, self._obstacle_data(), t=float(base.time), extra=self.motion_allowance
         )
+        # Moving obstacles: the filter expects h to fall as fast as a boundary closing in
+        # at the scene's speed bound can make it, not only as fast as the last solve showed.
+        self.pipeline.psf.boundary_speed = self.obstacle_speed
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         obs, info = self.env.reset(seed=seed, options=options)

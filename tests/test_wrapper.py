@@ -130,6 +130,7 @@ def test_depth_occupancy_builds_a_psf_and_filters():
 def test_dynamic_scene_rebuilds_psf_every_step():
     e = PSFSafetyWrapper(gym.make(DYNAMIC), resolution=0.04)
     e.reset(seed=0)
+    e.step(np.zeros(7, dtype=np.float32))  # the first step still sees the reset-time PSF
     ts = []
     for _ in range(5):
         _, _, _, _, info = e.step(np.zeros(7, dtype=np.float32))

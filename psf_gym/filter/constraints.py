@@ -17,7 +17,7 @@ from psf_gym.filter.base import (
     QPData,
     VariableLayout,
 )
-from psf_gym.filter.margin import curvature_at, margin_row
+from psf_gym.filter.margin import candidate_curvature, margin_row
 
 
 class VelocityLimit(BoxConstraint):
@@ -50,7 +50,12 @@ class NominalSpeedBox(BoxConstraint):
 
     def __init__(self, v_max: np.ndarray, floor: float) -> None:
         self.v_max = np.ascontiguousarray(v_max, dtype=np.float64)
-        self.floor = self.v_max * float(floor)
+        self.set_floor(floor)
+
+    def set_floor(self, fraction: float) -> None:
+        """Set the floor to ``fraction``·v_max (the filter widens it to escape)."""
+        self.fraction = float(fraction)
+        self.floor = self.v_max * self.fraction
 
     def bounds(self, ctx: FilterContext) -> tuple[np.ndarray, np.ndarray]:
         b = np.minimum(np.maximum(np.abs(ctx.v_nominal), self.floor), self.v_max)
@@ -153,27 +158,30 @@ def _cbf_rows(value, gradient, dhdt, jac, alpha, eps0, support, dt, hess, grad_b
         upper[r] = 1e30
         if scol >= 0:
             gnorm = np.sqrt(gradient[i, 0] ** 2 + gradient[i, 1] ** 2 + gradient[i, 2] ** 2)
-            margin_row(jac[i], support[i], gnorm, vb, dt, hess, grad_bound, dhdt_lip, k, work)
+            margin_row(jac[i], support[i], gnorm, vb, dt, hess[i], grad_bound[i], dhdt_lip, k,
+                       work)
             total = 0.0
             for j in range(n):
                 total += k[j] * vb[j]
                 dbar[i, j], c[i, j] = work[2, j], work[3, j]
             secant[i] = 0.5 * dt * total
-            # K(v) grows ~s² along v_ref, so K(v_ref)/s_ref per unit s is exact at v_ref
-            nominal[i] = 0.0
+            # K(v) grows ~s² along v_ref, so K(v_ref)/s_ref per unit s is exact at v_ref;
+            # with no nominal speed there is no reference: the secant is the only choice
+            nominal[i] = secant[i]
             if s_ref > 0.0:
-                kref = curvature_at(jac[i], dbar[i], c[i], gnorm, v_ref, dt, hess, grad_bound,
-                                    dhdt_lip)
+                kref = candidate_curvature(jac[i], support[i], dbar[i], gnorm, v_ref, dt,
+                                           hess[i], grad_bound[i], dhdt_lip)
                 nominal[i] = 0.5 * dt * kref / s_ref
             A[r, scol] = -nominal[i]
 
 
 @nb.njit(cache=True, fastmath=False)
-def exact_violation(A, lower, upper, lo, hi, x, r0, r1, scol, jac, gradient, dbar, c, dt,
-                    hess, grad_bound, dhdt_lip, margin):
+def exact_violation(A, lower, upper, lo, hi, x, r0, r1, scol, jac, gradient, support, dbar,
+                    dt, hess, grad_bound, dhdt_lip, margin):
     """Largest violation at x of every bound and row, the CBF rows r0:r1 with the exact
-    margin (dt/2)·K_i(v) of :func:`~psf_gym.filter.margin.curvature_at` in place of their
-    s column (written to ``margin``); ≤ 0 means x is certified."""
+    margin (dt/2)·K_i(v) of :func:`~psf_gym.filter.margin.candidate_curvature` in place of
+    their s column (written to ``margin``); ≤ 0 means x is certified. ``hess`` and
+    ``grad_bound`` are per row (M,)."""
     n = jac.shape[2]
     v = x[:n]
     worst = -np.inf
@@ -188,8 +196,8 @@ def exact_violation(A, lower, upper, lo, hi, x, r0, r1, scol, jac, gradient, dba
         if cbf and scol >= 0:
             i = r - r0
             gn = np.sqrt(gradient[i, 0] ** 2 + gradient[i, 1] ** 2 + gradient[i, 2] ** 2)
-            mg = 0.5 * dt * curvature_at(jac[i], dbar[i], c[i], gn, v, dt, hess, grad_bound,
-                                         dhdt_lip)
+            mg = 0.5 * dt * candidate_curvature(jac[i], support[i], dbar[i], gn, v, dt,
+                                                hess[i], grad_bound[i], dhdt_lip)
             margin[i] = mg
             s -= mg
         elif cbf:
@@ -242,8 +250,8 @@ class SampleCBF(Constraint):
         lay = qp.layout
         scol = lay.s if self.dt is not None else -1
         _cbf_rows(ctx.value, ctx.gradient, ctx.dhdt, ctx.jacobians, self.alpha,
-                  self.robustness, self.support, self.dt or 0.0, float(ctx.hessian_bound),
-                  float(ctx.gradient_bound), float(ctx.dhdt_lipschitz), self.const, qp.lo,
+                  self.robustness, self.support, self.dt or 0.0, *self._per_row(ctx),
+                  float(ctx.dhdt_lipschitz), self.const, qp.lo,
                   qp.hi, ctx.v_nominal if ctx.v_nominal is not None else qp.lo[:0],
                   qp.A, qp.lower, qp.upper, row, scol, self.dbar, self.c, self.secant,
                   self.nominal)
@@ -260,9 +268,17 @@ class SampleCBF(Constraint):
         scol = qp.layout.s if (qp.layout.speed and self.dt is not None) else -1
         return float(exact_violation(
             qp.A, qp.lower, qp.upper, qp.lo, qp.hi, x, row, row + self.secant.shape[0], scol,
-            ctx.jacobians, ctx.gradient, self.dbar, self.c, self.dt or 0.0,
-            float(ctx.hessian_bound), float(ctx.gradient_bound), float(ctx.dhdt_lipschitz),
-            margin))
+            ctx.jacobians, ctx.gradient, self.support, self.dbar, self.dt or 0.0,
+            *self._per_row(ctx), float(ctx.dhdt_lipschitz), margin))
+
+    def _per_row(self, ctx: FilterContext) -> tuple[np.ndarray, np.ndarray]:
+        """(M_h, L_h) per row (M,): ctx may hold scalars (global) or (M,) local bounds."""
+        m = self.alpha.shape[0]
+        out = []
+        for x in (ctx.hessian_bound, ctx.gradient_bound):
+            a = np.asarray(x, dtype=np.float64)
+            out.append(np.full(m, float(a)) if a.ndim == 0 else np.ascontiguousarray(a))
+        return out[0], out[1]
 
     def pattern(self, layout: VariableLayout) -> np.ndarray:
         p = np.zeros((self.num_rows(layout), layout.nx), dtype=bool)

@@ -119,6 +119,41 @@ def curvature_at(jac_i, dbar, c, grad_norm, v, dt, hess, grad_bound, dhdt_lip):
 
 
 @nb.njit(cache=True, fastmath=False)
+def candidate_curvature(jac_i, support_row, dbar, grad_norm, v, dt, hess, grad_bound,
+                        dhdt_lip):
+    """K_i(v) for one given v in the box, with the acceleration bound taken at v itself.
+
+    The bound on |ÿ| of the module docstring holds with |v_k| in place of the box v̄_k (the
+    box only bounded |v_k|, which is constant over the period), so at a given v it is the
+    quadratic form A(v) = Σ_j |v_j|·(2·d̄_j·Σ_{k<j}|v_k| + Σ_{k≥j}|v_k|·d̄_k) instead of
+    Σ_j c_j|v_j|: a factor |v|/v̄ tighter for a slow velocity in a wide box. d̄ (``dbar``)
+    is the box's grown axis distance, valid for any v in the box.
+    """
+    n = v.shape[0]
+    suffix = 0.0
+    acc = 0.0
+    for j in range(n - 1, -1, -1):
+        suffix += abs(v[j]) * dbar[j]  # Σ_{k≥j}|v_k|·d̄_k, summed without cancellation
+        if support_row[j]:
+            acc += abs(v[j]) * suffix
+    prefix = 0.0
+    lin = 0.0
+    e0 = e1 = e2 = 0.0
+    for j in range(n):
+        a = abs(v[j])
+        if support_row[j]:
+            acc += a * 2.0 * dbar[j] * prefix
+        prefix += a
+        lin += dbar[j] * a
+        e0 += jac_i[0, j] * v[j]
+        e1 += jac_i[1, j] * v[j]
+        e2 += jac_i[2, j] * v[j]
+    speed = min(np.sqrt(e0 * e0 + e1 * e1 + e2 * e2) + dt * acc, lin)
+    lip = min(grad_bound, grad_norm + hess * dt * speed)
+    return hess * speed * speed + lip * acc + 2.0 * dhdt_lip * speed
+
+
+@nb.njit(cache=True, fastmath=False)
 def _kinematic_all(jac, support, v_bound, dt, dbar, c):
     work = np.empty((2, v_bound.shape[0]))
     for i in range(jac.shape[0]):

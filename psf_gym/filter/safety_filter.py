@@ -46,12 +46,18 @@ from psf_gym.filter.constraints import (
     SpeedScale,
     VelocityLimit,
 )
-from psf_gym.filter.margin import joint_support
+from psf_gym.filter.local_bounds import local_field_bounds, supports_local_bounds
+from psf_gym.filter.margin import joint_support, kinematic_bounds
 from psf_gym.filter.params import FilterParams, validate
 from psf_gym.filter.qp import QPBuilder
 from psf_gym.filter.result import FilterResult, FilterStatus
 from psf_gym.filter.solvers import SolveStatus, make_solver
 
+#: Speed floors (fractions of v_max) the filter widens the box to, in order, when the QP at
+#: the configured floor has no certified solution: each box's secant margin is valid in it
+#: and ~quadratically smaller for a smaller box, so the first feasible one is the slowest
+#: certified escape this ladder offers.
+ESCAPE_FLOORS = (0.2, 0.35, 0.5, 0.7, 1.0)
 VERIFY_TOL = 1e-6  # a solver answer violating a row or bound by more is treated as failed
 ACTIVE_TOL = 1e-9
 _MODES = {"approaching": 0, "full": 1, "ignore": 2}
@@ -148,8 +154,9 @@ class SafetyFilter:
         self.cbf = SampleCBF(p.alpha, p.robustness, p.dt, support, p.d2hdt2_bound)
         self.clf = EndEffectorCLF(p.clf_gain, p.clf_penalty) if p.clf_gain else None
         cons = [VelocityLimit(p.v_max)]
-        if p.dt is not None:
-            cons.append(NominalSpeedBox(p.v_max, p.speed_floor))
+        self._box = NominalSpeedBox(p.v_max, p.speed_floor) if p.dt is not None else None
+        if self._box is not None:
+            cons.append(self._box)
         cons.append(JointPositionLimit(p.q_min, p.q_max, p.joint_alpha, p.v_max))
         if p.dt is not None:
             cons.append(SpeedScale())
@@ -171,8 +178,16 @@ class SafetyFilter:
         self._mode = _MODES[p.time_derivative]
 
     # ------------------------------------------------------------------ helpers
-    def _bounds(self, psf) -> tuple[float, float, float]:
+    def _bounds(self, psf, pos, jac):
+        """(M_h, L_h, L_t): per-sample local bounds (M,) over the reach of one hold period
+        when the field exposes its coefficients and no override is given, else scalars."""
         p = self.params
+        if (p.dt is not None and p.hessian_bound is None and p.gradient_bound is None
+                and supports_local_bounds(psf)):
+            dbar, _ = kinematic_bounds(jac, p.v_max, p.dt, self.cbf.support)
+            reach = p.dt * (dbar @ p.v_max)  # |y(τ) − y(0)| ≤ dt·Σ_j d̄_j v_max,j [m]
+            grad, hess = local_field_bounds(psf, pos, reach)
+            return hess, grad, self._lipschitz(psf)
         hess = p.hessian_bound
         if hess is None and p.dt is not None:
             fn = getattr(psf, "hessian_bound", None)
@@ -184,11 +199,15 @@ class SafetyFilter:
         if grad is None:
             fn = getattr(psf, "gradient_bound", None)
             grad = float(fn()) if fn is not None else math.inf
+        return float(hess or 0.0), grad, self._lipschitz(psf)
+
+    def _lipschitz(self, psf) -> float:
+        p = self.params
         lip = p.dhdt_lipschitz
         if lip is None:
             fn = getattr(psf, "dhdt_gradient_bound", None)
             lip = float(fn()) if (fn is not None and p.time_derivative != "ignore") else 0.0
-        return float(hess or 0.0), grad, lip
+        return lip
 
     def _result(self, v, status, h_all, margin, qp_time, t0, nominal_valid, clf_slack=0.0,
                 violation=0.0) -> FilterResult:
@@ -212,6 +231,31 @@ class SafetyFilter:
         if self.cbf.verify(ctx, qp, self._rows.start, out.x, self._margin) > VERIFY_TOL:
             return None
         return _clip(out.x, qp.lo, qp.hi, np.empty(self.n))
+
+    def _escape(self, ctx, v_nom):
+        """Widen the speed box along :data:`ESCAPE_FLOORS` with the secant rows (valid for
+        every v in each box) until the QP has a certified solution: (v or None, last solver
+        output, last QP, solver time). The box is restored to the configured floor."""
+        box, base = self._box, self._box.fraction
+        r0, spent = self._rows.start, 0.0
+        out = qp = v = None
+        try:
+            for floor in ESCAPE_FLOORS:
+                if floor <= base:
+                    continue
+                box.set_floor(floor)
+                qp = self.builder.build(ctx, v_nom)
+                self.cbf.use_secant(qp, r0)
+                out = self.solver.solve(qp)
+                spent += out.time
+                v = self._certified(ctx, out, qp)
+                if v is not None:
+                    break
+        finally:
+            box.set_floor(base)
+        if v is None:
+            qp = self.builder.build(ctx, v_nom)  # the configured QP, for reporting
+        return v, out, qp, spent
 
     def _fallback(self, ctx, v_nom, approaching: bool):
         """(v, status, solver time, clf slack) after an infeasible or failed QP."""
@@ -276,7 +320,7 @@ class SafetyFilter:
             return self._result(self._zeros.copy(), FilterStatus.BRAKE,
                                 np.nan_to_num(h_all, nan=-math.inf), None, 0.0, t0, nominal_valid)
         grad, jac = fq.gradient[b], jac[b]
-        hess, gbound, lip = self._bounds(psf)
+        hess, gbound, lip = self._bounds(psf, pos[b], jac)
         ee = (None, None, None)
         if self.clf is not None and ee_target is not None:
             ee = (self.robot.ee_position(q), self.robot.ee_jacobian(q),
@@ -298,6 +342,9 @@ class SafetyFilter:
             out = self.solver.solve(qp)
             qp_time += out.time
             v = self._certified(ctx, out, qp)
+        if v is None and lay.speed:
+            v, out, qp, t_esc = self._escape(ctx, v_nom)
+            qp_time += t_esc
         if v is not None:
             d = float(out.x[lay.delta]) if lay.clf else 0.0
             return self._result(v, FilterStatus.SOLVED, h_all, margin, qp_time, t0,

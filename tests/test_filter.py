@@ -257,7 +257,12 @@ def _rows(field, q, v, v_nom, alpha, eps0=0.0, dt=None, mode="approaching"):
         lo, hi = _box(q, v_nom, dt)
         vb = np.maximum(np.abs(lo), np.abs(hi))
         dbar, c = kinematic_bounds(J[MOV], vb, dt, sup)
-        acc = c @ np.abs(v)
+        # |ÿ| ≤ Σ_j |v_j|(2 d̄_j Σ_{k<j}|v_k| + Σ_{k≥j}|v_k| d̄_k): the box bound c at |v|
+        a = np.abs(v)
+        prefix = np.cumsum(a) - a
+        suffix = np.cumsum((a * dbar)[:, ::-1], axis=1)[:, ::-1]
+        acc = np.sum(sup * a * (2.0 * dbar * prefix + suffix), axis=1)
+        assert np.any(np.abs(v) > vb + 1e-12) or np.all(acc <= c @ a * (1 + 1e-12) + 1e-15)
         speed = np.minimum(np.linalg.norm(J[MOV] @ v, axis=1) + dt * acc, dbar @ np.abs(v))
         M, lt = field.hessian_bound(), getattr(field, "dhdt_gradient_bound", lambda: 0.0)()
         lip = np.minimum(field.gradient_bound(),
@@ -761,3 +766,96 @@ def test_stale_field_is_extrapolated_with_approaching_rate():
     stale = f.filter(ARM.q_home, np.zeros(ARM.nq), field, t=0.1)
     assert stale.h_min == pytest.approx(fresh.h_min)  # h is reported as queried ...
     assert np.all(f._h <= fresh.h[MOV] - 0.2 * 0.1 + 1e-12)  # ... the rows use h + Δt·∂h/∂t
+
+
+# ---------------------------------------------------------------- local bounds, escape, level
+def test_local_field_bounds_hold_on_their_boxes_and_beat_the_global_ones():
+    from psf_gym.field import SafetyFunction
+    from psf_gym.filter.local_bounds import local_field_bounds
+    from psf_gym.grid import VoxelGrid
+
+    rng = np.random.default_rng(0)
+    grid = VoxelGrid((0, 0, 0), (0.4, 0.4, 0.4), (10, 10, 10))
+    h = np.maximum(rng.normal(size=(10, 10, 10)).cumsum(0).cumsum(1) * 0.01, 0.0)
+    psf = SafetyFunction(grid, h)
+    centres = rng.uniform(-0.02, 0.42, (40, 3))
+    radius = rng.uniform(0.0, 0.05, 40)
+    gb, hb = local_field_bounds(psf, centres, radius)
+    assert np.all(gb <= psf.gradient_bound() + 1e-12) and np.all(hb <= psf.hessian_bound() + 1e-9)
+    assert hb.min() < psf.hessian_bound()
+    step = 1e-6
+    for c, r, g_max, h_max in zip(centres, radius, gb, hb, strict=True):
+        y = c + rng.uniform(-1, 1, (64, 3)) * r
+        e = rng.normal(size=(64, 3))
+        e /= np.linalg.norm(e, axis=1)[:, None]
+        _, g0 = psf.evaluate(y)
+        _, g1 = psf.evaluate(y + step * e)
+        assert np.all(np.linalg.norm(g0, axis=1) <= g_max + 1e-9)
+        # ∇h is Lipschitz with the local constant along each short segment inside the box
+        ok = np.all(np.abs(y + step * e - c) <= r, axis=1)
+        lip = np.linalg.norm(g1 - g0, axis=1)[ok] / step
+        assert np.all(lip <= h_max * (1 + 1e-6) + 1e-6)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.05, 1.0))
+def test_candidate_curvature_never_exceeds_the_box_form(seed, scale):
+    from psf_gym.filter.margin import candidate_curvature, curvature_at
+
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-2, 2, ARM.nq)
+    _, J = ARM.kinematics(q, SAMPLES)
+    support = joint_support(ARM, SAMPLES)
+    dbar, c = kinematic_bounds(J, ARM.v_max, DT, support)
+    v = rng.uniform(-1, 1, ARM.nq) * ARM.v_max * scale
+    for i in np.flatnonzero(MOV):
+        args = (0.3, v, DT, 5.0, 2.0, 0.7)
+        exact = candidate_curvature(J[i], support[i], dbar[i], *args)
+        box = curvature_at(J[i], dbar[i], c[i], *args)
+        assert 0.0 <= exact <= box * (1 + 1e-12) + 1e-15
+
+
+def _hold_ok(field, q, v, h0_level, alpha, dt, taus=64):
+    """Whether every movable sample keeps H(τ) − ℓ ≥ (1 − ατ)(H(0) − ℓ) on [0, dt]."""
+    h0 = field.value(ARM.positions(q, SAMPLES)[MOV], field.t)
+    for tau in np.linspace(0.0, dt, taus):
+        h = field.value(ARM.positions(q + tau * v, SAMPLES)[MOV], field.t + tau)
+        if np.any(h - h0_level < (1 - alpha * tau) * (h0 - h0_level) - 1e-9):
+            return False
+    return True
+
+
+def test_escape_from_an_approaching_obstacle_is_certified_over_the_hold_period():
+    rng = np.random.default_rng(3)
+    alpha = 10.0
+    f = SafetyFilter(ARM, SAMPLES, alpha=alpha, dt=DT)  # default speed floor 0.1
+    escaped = wide = 0
+    for _ in range(30):
+        still = ShellField()
+        q = _safe_state(rng, still, min_h=1e-3, max_h=0.02)
+        y = ARM.positions(q, SAMPLES)[MOV]
+        i = np.argmin(still.value(y))
+        towards = y[i] - still.center()
+        field = ShellField(velocity=0.3 * towards / np.linalg.norm(towards))  # shell closes in
+        res = f.filter(q, np.zeros(ARM.nq), field)
+        if res.status is FilterStatus.NOMINAL:
+            continue  # standing still is certified here: nothing to escape from
+        if res.status is FilterStatus.SOLVED:
+            escaped += 1
+            wide += bool(np.any(np.abs(res.v) > 0.1 * ARM.v_max + 1e-9))  # beyond the floor
+            assert res.violation == 0.0 and np.all(np.abs(res.v) <= ARM.v_max + 1e-12)
+            assert _hold_ok(field, q, res.v, 0.0, alpha, DT)
+    assert escaped >= 3 and wide >= 1
+
+
+def test_level_keeps_h_above_it_over_the_hold_period():
+    rng = np.random.default_rng(4)
+    field, level, alpha = ShellField(), 0.01, 20.0
+    f = SafetyFilter(ARM, SAMPLES, alpha=alpha, dt=DT, level=level)
+    for _ in range(5):
+        q = _safe_state(rng, field, min_h=level + 1e-3, max_h=level + 0.02)
+        res = f.filter(q, _toward(field, q, 1.0), field)
+        assert res.status is FilterStatus.SOLVED
+        assert _hold_ok(field, q, res.v, level, alpha, DT)
+    with pytest.raises(FilterError, match="level"):
+        SafetyFilter(ARM, SAMPLES, level=-1.0)

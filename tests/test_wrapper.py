@@ -161,6 +161,8 @@ def test_stable_baselines3_trains_through_the_wrapper(algo, vec):
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     def make():
+        import psf_gym.envs  # noqa: F401  (subprocess workers start fresh: register the ids)
+
         return PSFSafetyWrapper(gym.make(CLUTTER, max_episode_steps=50), resolution=0.04)
 
     venv = make_vec_env(make, n_envs=2 if vec == "subproc" else 1,

@@ -206,6 +206,25 @@ def exact_violation(A, lower, upper, lo, hi, x, r0, r1, scol, jac, gradient, sup
     return worst
 
 
+@nb.njit(cache=True, fastmath=False)
+def _reference_rows(A, r0, scol, jac, gradient, support, dbar, dt, hess, grad_bound, dhdt_lip,
+                    v_ref, lo, hi):
+    """Raise each row's s coefficient to (dt/2)·K_i(v_ref)/s(v_ref) (never lower it)."""
+    n = jac.shape[2]
+    s_ref = 0.0
+    for j in range(n):
+        vb = max(abs(lo[j]), abs(hi[j]))
+        if vb > 0.0:
+            s_ref = max(s_ref, abs(v_ref[j]) / vb)
+    if s_ref <= 0.0:
+        return
+    for i in range(jac.shape[0]):
+        gn = np.sqrt(gradient[i, 0] ** 2 + gradient[i, 1] ** 2 + gradient[i, 2] ** 2)
+        k = candidate_curvature(jac[i], support[i], dbar[i], gn, v_ref, dt, hess[i],
+                                grad_bound[i], dhdt_lip)
+        A[r0 + i, scol] = min(A[r0 + i, scol], -0.5 * dt * k / s_ref)
+
+
 class SampleCBF(Constraint):
     """One CBF row per movable sample:
 
@@ -216,9 +235,12 @@ class SampleCBF(Constraint):
     (``use_secant``), valid for every v in the box, and the default "nominal" one,
     K_i(v_nom)/s(v_nom), exact at v_nom and far tighter (it replaces the ℓ1 speed bound by
     |J_i v_nom|) but not valid everywhere: a velocity found with it is certified by
-    :meth:`verify` with the exact bound K_i(v) at that velocity, else the filter re-solves
-    with the secant rows. The ISSf term ε₀‖·‖² (seed paper, section IV.A) tightens the row
-    against state uncertainty; C bounds |∂²h/∂t²| for a field not affine in time.
+    :meth:`verify` with the exact bound K_i(v) at that velocity
+    (:func:`~psf_gym.filter.margin.candidate_curvature`), else the filter re-solves with
+    the secant rows. M_h and L_h may be per row (local bounds, see
+    :mod:`psf_gym.filter.local_bounds`). The ISSf term ε₀‖·‖² (seed paper, section
+    IV.A) tightens the row against state uncertainty; C bounds |∂²h/∂t²| for a field not
+    affine in time.
 
     Args:
         alpha: (M,) class-K gains α_i [1/s].
@@ -260,6 +282,19 @@ class SampleCBF(Constraint):
         """Switch the rows' s column to the rigorous secant coefficients."""
         if qp.layout.speed and self.dt is not None:
             qp.A[row:row + self.secant.shape[0], qp.layout.s] = -self.secant
+
+    def use_reference(self, ctx: FilterContext, qp: QPData, row: int, v_ref: np.ndarray,
+                      reset: bool = False) -> None:
+        """Set the rows' s column to the margin exact at ``v_ref`` per unit s (raised only,
+        unless ``reset``: then it starts from 0); :meth:`verify` still certifies."""
+        if not (qp.layout.speed and self.dt is not None):
+            return
+        scol = qp.layout.s
+        if reset:
+            qp.A[row:row + self.secant.shape[0], scol] = 0.0
+        _reference_rows(qp.A, row, scol, ctx.jacobians, ctx.gradient, self.support, self.dbar,
+                        self.dt, *self._per_row(ctx), float(ctx.dhdt_lipschitz),
+                        np.ascontiguousarray(v_ref[:qp.layout.n]), qp.lo, qp.hi)
 
     def verify(self, ctx: FilterContext, qp: QPData, row: int, x: np.ndarray,
                margin: np.ndarray) -> float:

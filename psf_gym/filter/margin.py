@@ -31,7 +31,8 @@ Jacobian columns, found once by :func:`joint_support`) contribute nothing.
 
 For one given v the speed bound can be sharpened to min(|J v| + dt·Σ_j c_j|v_j|, S(v)),
 exact at τ = 0 instead of the ℓ1 sum over joints: :func:`curvature_at` gives that K(v),
-which certifies a candidate velocity and is never above the linear form.
+never above the linear form. :func:`candidate_curvature` (what the filter certifies with)
+also takes the acceleration bound at v itself (|v_k| for v̄_k), a factor |v|/v̄ tighter.
 """
 
 from __future__ import annotations

@@ -37,6 +37,7 @@ class FilterParams(NamedTuple):
     dhdt_lipschitz: float | None
     d2hdt2_bound: float
     speed_floor: float
+    level: float = 0.0
 
 
 def _positive(name: str, value, unit: str, allow_zero: bool = False) -> float:
@@ -94,7 +95,8 @@ def _samples(samples) -> tuple[int, np.ndarray]:
 
 def validate(robot, samples, alpha, solver, dt, robustness, clf_gain, clf_penalty,
              joint_limit_alpha, v_max, fallback, time_derivative, hessian_bound,
-             gradient_bound, dhdt_lipschitz, d2hdt2_bound=0.0, speed_floor=1.0) -> FilterParams:
+             gradient_bound, dhdt_lipschitz, d2hdt2_bound=0.0, speed_floor=1.0,
+             level=0.0) -> FilterParams:
     """Check every constructor argument; raise a :class:`FilterError` naming the bad one."""
     if solver not in SOLVERS:
         raise UnknownOptionError("solver", solver, tuple(SOLVERS))
@@ -140,4 +142,5 @@ def validate(robot, samples, alpha, solver, dt, robustness, clf_gain, clf_penalt
         fallback, time_derivative, _optional("hessian_bound", hessian_bound, "h/m²"),
         _optional("gradient_bound", gradient_bound, "h/m"),
         _optional("dhdt_lipschitz", dhdt_lipschitz, "h/(m s)"),
-        _positive("d2hdt2_bound", d2hdt2_bound, "h/s²", allow_zero=True), floor)
+        _positive("d2hdt2_bound", d2hdt2_bound, "h/s²", allow_zero=True), floor,
+        _positive("level", level, "h units", allow_zero=True))

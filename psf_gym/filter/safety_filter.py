@@ -46,6 +46,7 @@ from psf_gym.filter.constraints import (
     SpeedScale,
     VelocityLimit,
 )
+from psf_gym.filter.escape import VERIFY_TOL, escape
 from psf_gym.filter.local_bounds import local_field_bounds, supports_local_bounds
 from psf_gym.filter.margin import joint_support, kinematic_bounds
 from psf_gym.filter.params import FilterParams, validate
@@ -53,12 +54,6 @@ from psf_gym.filter.qp import QPBuilder
 from psf_gym.filter.result import FilterResult, FilterStatus
 from psf_gym.filter.solvers import SolveStatus, make_solver
 
-#: Speed floors (fractions of v_max) the filter widens the box to, in order, when the QP at
-#: the configured floor has no certified solution: each box's secant margin is valid in it
-#: and ~quadratically smaller for a smaller box, so the first feasible one is the slowest
-#: certified escape this ladder offers.
-ESCAPE_FLOORS = (0.2, 0.35, 0.5, 0.7, 1.0)
-VERIFY_TOL = 1e-6  # a solver answer violating a row or bound by more is treated as failed
 ACTIVE_TOL = 1e-9
 _MODES = {"approaching": 0, "full": 1, "ignore": 2}
 
@@ -120,6 +115,10 @@ class SafetyFilter:
         speed_floor: With ``dt``, the QP keeps |v_j| ≤ max(|v_nom,j|, speed_floor·v_max,j)
             and sizes the margin for that box (see ``NominalSpeedBox``); 1 = the full box.
         solver_options: Backend settings passed to the solver.
+        level: h₀ ≥ 0 [h units]: the rows are the CBF of h − h₀, so they keep h ≥ h₀ (a
+            subset of the safe set h ≥ 0). Against moving obstacles a level where |∇h| is
+            still large keeps an escape feasible: near h = 0 the C¹ field flattens
+            (|∇h| → 0) while the sampled-data margin does not (see :mod:`psf_gym.filter.escape`).
 
     Raises:
         FilterError: On an invalid parameter; UnknownOptionError for an unknown option.
@@ -131,11 +130,12 @@ class SafetyFilter:
                  v_max=None, fallback: str = "auto", time_derivative: str = "approaching",
                  hessian_bound: float | None = None, gradient_bound: float | None = None,
                  dhdt_lipschitz: float | None = None, d2hdt2_bound: float = 0.0,
-                 speed_floor: float = 0.1, solver_options: dict | None = None) -> None:
+                 speed_floor: float = 0.1, solver_options: dict | None = None,
+                 level: float = 0.0) -> None:
         p: FilterParams = validate(robot, samples, alpha, solver, dt, robustness, clf_gain,
                                    clf_penalty, joint_limit_alpha, v_max, fallback,
                                    time_derivative, hessian_bound, gradient_bound,
-                                   dhdt_lipschitz, d2hdt2_bound, speed_floor)
+                                   dhdt_lipschitz, d2hdt2_bound, speed_floor, level)
         self.params, self.robot, self.samples = p, robot, samples
         self.n, self.dt = p.n, p.dt
         idx = p.movable_index
@@ -176,6 +176,7 @@ class SafetyFilter:
         self._dhdt = np.empty(M)
         self._margin = np.zeros(M)
         self._mode = _MODES[p.time_derivative]
+        self._best = None  # least-violating escape candidate of this call (see _line_search)
 
     # ------------------------------------------------------------------ helpers
     def _bounds(self, psf, pos, jac):
@@ -231,31 +232,6 @@ class SafetyFilter:
         if self.cbf.verify(ctx, qp, self._rows.start, out.x, self._margin) > VERIFY_TOL:
             return None
         return _clip(out.x, qp.lo, qp.hi, np.empty(self.n))
-
-    def _escape(self, ctx, v_nom):
-        """Widen the speed box along :data:`ESCAPE_FLOORS` with the secant rows (valid for
-        every v in each box) until the QP has a certified solution: (v or None, last solver
-        output, last QP, solver time). The box is restored to the configured floor."""
-        box, base = self._box, self._box.fraction
-        r0, spent = self._rows.start, 0.0
-        out = qp = v = None
-        try:
-            for floor in ESCAPE_FLOORS:
-                if floor <= base:
-                    continue
-                box.set_floor(floor)
-                qp = self.builder.build(ctx, v_nom)
-                self.cbf.use_secant(qp, r0)
-                out = self.solver.solve(qp)
-                spent += out.time
-                v = self._certified(ctx, out, qp)
-                if v is not None:
-                    break
-        finally:
-            box.set_floor(base)
-        if v is None:
-            qp = self.builder.build(ctx, v_nom)  # the configured QP, for reporting
-        return v, out, qp, spent
 
     def _fallback(self, ctx, v_nom, approaching: bool):
         """(v, status, solver time, clf slack) after an infeasible or failed QP."""
@@ -320,6 +296,8 @@ class SafetyFilter:
             return self._result(self._zeros.copy(), FilterStatus.BRAKE,
                                 np.nan_to_num(h_all, nan=-math.inf), None, 0.0, t0, nominal_valid)
         grad, jac = fq.gradient[b], jac[b]
+        if self.params.level > 0.0:
+            h -= self.params.level
         hess, gbound, lip = self._bounds(psf, pos[b], jac)
         ee = (None, None, None)
         if self.clf is not None and ee_target is not None:
@@ -342,8 +320,10 @@ class SafetyFilter:
             out = self.solver.solve(qp)
             qp_time += out.time
             v = self._certified(ctx, out, qp)
-        if v is None and lay.speed:
-            v, out, qp, t_esc = self._escape(ctx, v_nom)
+        if v is None and lay.speed and approaching:
+            # only an approaching obstacle needs more speed than the configured box: for a
+            # static field braking (v = 0) is always certified while h ≥ 0
+            v, out, qp, t_esc = escape(self, ctx, v_nom)
             qp_time += t_esc
         if v is not None:
             d = float(out.x[lay.delta]) if lay.clf else 0.0
@@ -351,4 +331,9 @@ class SafetyFilter:
                                 nominal_valid, d)
         v, status, t_fb, d = self._fallback(ctx, v_nom, approaching)
         viol = cbf.verify(ctx, qp, r0, builder.lift(v, d), margin)
+        best = self._best if approaching and lay.speed else None
+        if best is not None and best[1] < viol and status is FilterStatus.RELAXED:
+            # the escape search's least-violating velocity (full box) beats the relaxed QP's
+            v, viol = best[0], best[1]
+            margin[:] = best[2]
         return self._result(v, status, h_all, margin, qp_time + t_fb, t0, nominal_valid, d, viol)

@@ -55,6 +55,22 @@ class QPSolver(ABC):
     def solve(self, qp: QPData) -> SolveOutput:
         """Solve ``qp`` (same layout and pattern as the template)."""
 
+    def _import(self) -> None:  # noqa: B027 (a backend without modules has nothing to bind)
+        """Bind the backend modules (after construction and after unpickling)."""
+
+    # Backend modules and native solver objects do not pickle: drop them, rebind the modules
+    # on load and let the next solve set the solver up again (vectorised envs pickle this).
+    def __getstate__(self) -> dict:
+        state = {k: v for k, v in self.__dict__.items() if k not in ("_daqp", "_osqp", "_sp")}
+        for k in ("_model", "_solver"):
+            if k in state:
+                state[k] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._import()
+
 
 class DaqpSolver(QPSolver):
     """Dense dual active-set solver DAQP (``daqp.Model``: set up once, then updated).
@@ -68,12 +84,15 @@ class DaqpSolver(QPSolver):
 
     def __init__(self, template: QPData, pattern: np.ndarray | None = None, **options) -> None:
         super().__init__(template, pattern, **options)
-        import daqp
-
-        self._daqp = daqp
+        self._import()
         self._model = None
         self._settings = {**self.DEFAULTS, **options}
         self._sense = np.zeros(template.blower.shape[0], dtype=np.int32)
+
+    def _import(self) -> None:
+        import daqp
+
+        self._daqp = daqp
 
     def _setup(self, qp: QPData) -> None:
         model = self._daqp.Model()
@@ -118,10 +137,7 @@ class OsqpSolver(QPSolver):
 
     def __init__(self, template: QPData, pattern: np.ndarray | None = None, **options) -> None:
         super().__init__(template, pattern, **options)
-        import osqp
-        import scipy.sparse as sp
-
-        self._osqp, self._sp = osqp, sp
+        self._import()
         self._settings = {**self.DEFAULTS, **options}
         nx, m = template.layout.nx, template.A.shape[0]
         # Structural pattern of [I; A] (anything a fill may write), explicit zeros kept.
@@ -133,7 +149,13 @@ class OsqpSolver(QPSolver):
         self._indptr = np.concatenate([[0], np.cumsum(pattern.sum(axis=0))])
         self._indices = rows
         self._solver = None
-        self._P = sp.csc_matrix(np.triu(template.H))
+        self._P = self._sp.csc_matrix(np.triu(template.H))
+
+    def _import(self) -> None:
+        import osqp
+        import scipy.sparse as sp
+
+        self._osqp, self._sp = osqp, sp
 
     def _matrix_values(self, qp: QPData) -> np.ndarray:
         self._stack[self._stack.shape[1]:] = qp.A

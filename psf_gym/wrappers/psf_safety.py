@@ -27,6 +27,8 @@ from psf_gym.pipeline import PSFPipeline
 
 OCCUPANCY_SOURCES = ("geometry", "depth")
 INVALID_ACTION_POLICIES = ("raise", "brake")
+#: Default ``level`` h₀ of the filter in scenes with moving obstacles (see ``filter_kwargs``).
+MOVING_LEVEL = 0.015
 
 
 def _status_name(status: Any) -> str:
@@ -60,6 +62,10 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             can evade, paper §IV.C). Its samples would otherwise sit inside the table's
             buffer forever and freeze the arm.
         filter_kwargs: Further keyword arguments of :class:`~psf_gym.filter.SafetyFilter`.
+            In scenes with moving obstacles ``level`` defaults to :data:`MOVING_LEVEL`: the
+            filter keeps h ≥ h₀ instead of h ≥ 0, because near h = 0 the C¹ field flattens
+            (|∇h| → 0) and no velocity can outrun an approaching obstacle with a certified
+            sampled-data margin; at h₀ an escape still exists.
     """
 
     def __init__(
@@ -122,9 +128,12 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.v_max = np.minimum(
             np.asarray(base.max_joint_velocity, dtype=np.float64), np.asarray(self.robot.v_max)
         )
+        fkw = dict(filter_kwargs or {})
+        if self.moving:
+            fkw.setdefault("level", MOVING_LEVEL)
         self.safety_filter = SafetyFilter(
             self.robot, self.samples, alpha=alpha, solver=solver, dt=self.dt,
-            robustness=robustness, v_max=self.v_max, **(filter_kwargs or {}),
+            robustness=robustness, v_max=self.v_max, **fkw,
         )
         self._last_times = None
 

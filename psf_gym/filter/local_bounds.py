@@ -87,6 +87,10 @@ def _local_all(h, lower, inv, points, radius, grad_out, hess_out):
         hess_out[n] = m * inv * inv
 
 
+#: Largest box [cells] scanned for a local bound; larger boxes use the global bounds.
+MAX_LOCAL_CELLS = 5**3
+
+
 def supports_local_bounds(psf) -> bool:
     """Whether ``psf`` exposes the spline coefficients (``h`` (nx,ny,nz)) and its ``grid``."""
     grid = getattr(psf, "grid", None)
@@ -112,7 +116,19 @@ def local_field_bounds(psf, points: np.ndarray, radius: np.ndarray
     rad = np.ascontiguousarray(radius, dtype=np.float64)
     grad, hess = np.empty(pts.shape[0]), np.empty(pts.shape[0])
     grid = psf.grid
-    _local_all(np.ascontiguousarray(psf.h, dtype=np.float64),
-               np.ascontiguousarray(grid.lower, dtype=np.float64), 1.0 / float(grid.spacing),
-               pts, rad, grad, hess)
+    # A box of more than MAX_LOCAL_CELLS cells costs more to scan than it saves: there the
+    # field's global bounds (cached per solve, and never below the local ones) are used.
+    cells = (2.0 * rad / float(grid.spacing) + 3.0) ** 3
+    big = cells > MAX_LOCAL_CELLS
+    small = ~big
+    if big.any():
+        grad[big] = psf.gradient_bound()
+        hess[big] = psf.hessian_bound()
+    if small.any():
+        g, m = np.empty(int(small.sum())), np.empty(int(small.sum()))
+        _local_all(np.ascontiguousarray(psf.h, dtype=np.float64),
+                   np.ascontiguousarray(grid.lower, dtype=np.float64),
+                   1.0 / float(grid.spacing), np.ascontiguousarray(pts[small]),
+                   np.ascontiguousarray(rad[small]), g, m)
+        grad[small], hess[small] = g, m
     return grad, hess

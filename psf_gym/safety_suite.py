@@ -19,7 +19,7 @@ import numpy as np
 
 from psf_gym.controllers import make_controller
 
-FALLBACK_STATUSES = ("fallback", "infeasible", "invalid_action_brake")
+FALLBACK_STATUSES = ("relaxed", "brake", "invalid_state", "invalid_action_brake")
 
 
 @dataclass

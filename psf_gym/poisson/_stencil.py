@@ -222,23 +222,15 @@ def residual_norm2(x, m, b, bc, const, dg, dconst, inv_s2):
     return acc
 
 
-@njit(parallel=True, cache=True, fastmath=False)
 def load_padded(dst, src, m):
     """``dst[1:-1, 1:-1, 1:-1] = src`` with non-free cells zeroed.
 
     Returns:
         Number of non-finite entries of ``src`` (anywhere; they are stored as 0).
     """
-    bad = 0
-    for i in prange(src.shape[0]):
-        for j in range(src.shape[1]):
-            for k in range(src.shape[2]):
-                v = src[i, j, k]
-                if not np.isfinite(v):
-                    bad += 1
-                    v = 0.0
-                dst[i + 1, j + 1, k + 1] = v if m[i + 1, j + 1, k + 1] else 0.0
-    return bad
+    from psf_gym.poisson._warm import load_clamped
+
+    return load_clamped(dst, src, m, -np.inf)
 
 
 @njit(parallel=True, cache=True, fastmath=False)

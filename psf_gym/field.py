@@ -25,6 +25,7 @@ import numba as nb
 import numpy as np
 
 from psf_gym.errors import GridError, InvalidInputError, InvalidParameterError, check_finite
+from psf_gym.field_bounds import BlockBounds
 from psf_gym.grid import VoxelGrid
 
 __all__ = ["FOOTPRINT_CELLS", "FieldQuery", "SafetyFunction"]
@@ -209,7 +210,7 @@ class SafetyFunction:
         self._t = float(check_finite("t", t, shape=()))
         self._rate = np.zeros_like(self._h)
         self._rate.setflags(write=False)
-        self._bounds: dict[str, float] = {}
+        self._bounds: dict[str, float | BlockBounds] = {}
 
     def update(self, h_new, t: float) -> None:
         """Advance to a new solve ``h_new`` at time ``t`` [s] > the current ``t``.
@@ -323,6 +324,27 @@ class SafetyFunction:
         self._bounds["grad"] = math.sqrt(float(d[:3] @ d[:3])) * self._inv
         self._bounds["hess"] = math.sqrt(float(d[3:6] @ d[3:6]) + 2.0 * float(d[6:] @ d[6:]))
         self._bounds["hess"] *= self._inv**2
+
+    def local_bounds(self, points, radius) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds on |∇h| [per m] and the Hessian norm [per m²] over boxes (N,) around points.
+
+        Args:
+            points: (N, 3) box centres [m].
+            radius: (N,) box half-widths [m] (per axis, so they also bound Euclidean balls).
+
+        Returns:
+            (gradient_bound (N,), hessian_bound (N,)), each valid on its whole box and never
+            above :meth:`gradient_bound` / :meth:`hessian_bound` (see :mod:`psf_gym.field_bounds`;
+            the block cache lives until the next :meth:`update` or :meth:`reset`).
+        """
+        cache = self._bounds.get("blocks")
+        if cache is None:
+            cache = self._bounds["blocks"] = BlockBounds(self._h, self._grid.lower,
+                                                         self._grid.spacing)
+        grad, hess, wide = cache.box_bounds(points, radius)
+        if wide.any():
+            grad[wide], hess[wide] = self.gradient_bound(), self.hessian_bound()
+        return grad, hess
 
     def dhdt_bound(self) -> float:
         """Upper bound on ``|∂h/∂t|`` [per s] over all space: the largest rate sample."""

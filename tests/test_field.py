@@ -200,3 +200,47 @@ def test_bad_input():
             sf.evaluate(fast[:n])
     val, grad = sf.evaluate(np.zeros((0, 3)))
     assert val.shape == (0,) and grad.shape == (0, 3)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000))
+def test_block_bounds_cover_the_exact_box_scan_and_stay_below_global(seed):
+    from psf_gym.field_bounds import BLOCK, _scan
+
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(5, 14))
+    grid = VoxelGrid((0, 0, 0), (0.04 * n,) * 3, (n, n, n))
+    h = np.maximum(rng.normal(size=(n, n, n)).cumsum(0).cumsum(2) * 0.01, 0.0)
+    psf = SafetyFunction(grid, h)
+    centres = rng.uniform(-0.1, 0.04 * n + 0.1, (12, 3))
+    radius = rng.uniform(0.0, 0.12, 12)
+    gb, hb = psf.local_bounds(centres, radius)
+    assert np.all(gb <= psf.gradient_bound() + 1e-12)
+    assert np.all(hb <= psf.hessian_bound() * (1 + 1e-12) + 1e-12)
+    inv = 1.0 / grid.spacing
+    d = np.empty(9)
+    for c, r, g, m in zip(centres, radius, gb, hb, strict=True):
+        u = (c - grid.lower) * inv - 0.5
+        lo = np.floor(np.clip(u - r * inv, -3.0, n + 2.0) + 0.5).astype(np.int64) - 1
+        hi = np.floor(np.clip(u + r * inv, -3.0, n + 2.0) + 0.5).astype(np.int64) + 1
+        _scan(np.ascontiguousarray(h, dtype=np.float64), lo, hi, d)
+        exact_g = np.sqrt(d[:3] @ d[:3]) * inv
+        exact_m = np.sqrt(d[3:6] @ d[3:6] + 2.0 * d[6:] @ d[6:]) * inv**2
+        assert exact_g <= g * (1 + 1e-12) + 1e-15 and exact_m <= m * (1 + 1e-12) + 1e-15
+        # the block cover is at most BLOCK - 1 cells wider per side than the box
+        lo2, hi2 = lo - (BLOCK - 1), hi + (BLOCK - 1)
+        _scan(np.ascontiguousarray(h, dtype=np.float64), lo2, hi2, d)
+        assert g <= np.sqrt(d[:3] @ d[:3]) * inv * (1 + 1e-12) + 1e-15
+
+
+def test_block_cache_is_dropped_on_update():
+    grid = VoxelGrid((0, 0, 0), (0.4, 0.4, 0.4), (10, 10, 10))
+    psf = SafetyFunction(grid, np.zeros((10, 10, 10)))
+    g0, _ = psf.local_bounds(np.array([[0.2, 0.2, 0.2]]), np.array([0.05]))
+    assert g0[0] == 0.0
+    h = np.zeros((10, 10, 10))
+    h[5, 5, 5] = 0.04
+    psf.update(h, 1.0)
+    g1, m1 = psf.local_bounds(np.array([[0.2, 0.2, 0.2]]), np.array([0.05]))
+    # a lone peak: a first difference of 0.04 along every axis
+    assert g1[0] == pytest.approx(np.sqrt(3.0) * 0.04 / grid.spacing) and m1[0] > 0.0

@@ -308,6 +308,9 @@ class SampleCBF(Constraint):
 
     def _per_row(self, ctx: FilterContext) -> tuple[np.ndarray, np.ndarray]:
         """(M_h, L_h) per row (M,): ctx may hold scalars (global) or (M,) local bounds."""
+        hb, gb = ctx.hessian_bound, ctx.gradient_bound
+        if type(hb) is np.ndarray and type(gb) is np.ndarray and hb.ndim == gb.ndim == 1:
+            return hb, gb  # the filter's local bounds: already (M,) float64, contiguous
         m = self.alpha.shape[0]
         out = []
         for x in (ctx.hessian_bound, ctx.gradient_bound):

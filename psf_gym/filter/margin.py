@@ -170,6 +170,23 @@ def _margin_all(jac, support, gradient, v_bound, dt, hess, grad_bound, dhdt_lip,
                    work)
 
 
+@nb.njit(cache=True, fastmath=False)
+def reach_all(jac, support, v_bound, dt, out):
+    """Reach ρ_i = dt·Σ_j d̄_ij v̄_j (N,) [m]: no sample moves farther in one hold period."""
+    n = v_bound.shape[0]
+    d = np.empty(n)
+    dbar = np.empty(n)
+    term = np.empty(n)
+    for i in range(jac.shape[0]):
+        for j in range(n):
+            d[j] = np.sqrt(jac[i, 0, j] ** 2 + jac[i, 1, j] ** 2 + jac[i, 2, j] ** 2)
+        _grow(d, support[i], v_bound, dt, dbar, term)
+        s = 0.0
+        for j in range(n):
+            s += dbar[j] * v_bound[j]
+        out[i] = dt * s
+
+
 def _prepare(jacobians, v_bound, support):
     jac = np.ascontiguousarray(jacobians, dtype=np.float64)
     vb = np.ascontiguousarray(np.abs(v_bound), dtype=np.float64)

@@ -48,7 +48,7 @@ from psf_gym.filter.constraints import (
 )
 from psf_gym.filter.escape import VERIFY_TOL, escape
 from psf_gym.filter.local_bounds import local_field_bounds, supports_local_bounds
-from psf_gym.filter.margin import joint_support, kinematic_bounds
+from psf_gym.filter.margin import joint_support, reach_all
 from psf_gym.filter.params import FilterParams, validate
 from psf_gym.filter.qp import QPBuilder
 from psf_gym.filter.result import FilterResult, FilterStatus
@@ -175,6 +175,8 @@ class SafetyFilter:
         self._h = np.empty(M)
         self._dhdt = np.empty(M)
         self._margin = np.zeros(M)
+        self._reach = np.zeros(M)
+        self._v_max = np.ascontiguousarray(np.abs(p.v_max), dtype=np.float64)
         self._mode = _MODES[p.time_derivative]
         self._best = None  # least-violating escape candidate of this call (see _line_search)
 
@@ -185,8 +187,8 @@ class SafetyFilter:
         p = self.params
         if (p.dt is not None and p.hessian_bound is None and p.gradient_bound is None
                 and supports_local_bounds(psf)):
-            dbar, _ = kinematic_bounds(jac, p.v_max, p.dt, self.cbf.support)
-            reach = p.dt * (dbar @ p.v_max)  # |y(τ) − y(0)| ≤ dt·Σ_j d̄_j v_max,j [m]
+            reach = self._reach  # |y(τ) − y(0)| ≤ dt·Σ_j d̄_j v_max,j [m]
+            reach_all(jac, self.cbf.support, self._v_max, p.dt, reach)
             grad, hess = local_field_bounds(psf, pos, reach)
             return hess, grad, self._lipschitz(psf)
         hess = p.hessian_bound

@@ -14,6 +14,7 @@ the filter's sampled-data condition keeps ``h > 0`` over the whole control perio
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any, SupportsFloat
 
@@ -136,6 +137,8 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             robustness=robustness, v_max=self.v_max, **fkw,
         )
         self._last_times = None
+        self._action_scale = np.asarray(base.max_joint_velocity, dtype=np.float64).copy()
+        self._base = base  # ``unwrapped`` walks the wrapper chain on every access
 
     def _constrained_samples(self, samples, exclude_links):
         names = list(self.robot.link_names)
@@ -181,29 +184,35 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
 
     def step(self, action: Any) -> tuple[Any, SupportsFloat, bool, bool, dict[str, Any]]:
         t_start = time.perf_counter()
-        base = self.env.unwrapped
+        base = self._base
         a_nom = np.array(action, dtype=np.float64, copy=True).reshape(-1)
         if a_nom.shape != self.v_max.shape:
             raise InvalidInputError(
                 f"action must have shape {self.v_max.shape}, got {np.shape(action)}"
             )
-        invalid = not np.all(np.isfinite(a_nom))
+        invalid = not math.isfinite(float(a_nom.sum()))  # one NaN/inf makes the sum non-finite
         if invalid and self.on_invalid_action == "raise":
             raise InvalidInputError(
                 "action contains NaN or inf (a diverged policy?); pass "
                 "on_invalid_action='brake' to brake instead"
             )
-        rebuilt = self.moving and float(base.time) > self.psf.t
+        now = float(base.time)
+        psf = self.pipeline.psf
+        rebuilt = self.moving and now > psf.t
         if rebuilt:
             self._rebuild()
+            psf = self.pipeline.psf
         times = self._last_times
         poisson_ms = times.poisson + times.field if rebuilt else 0.0
         occ_ms = times.occupancy if rebuilt else 0.0
         buf_ms = times.buffer if rebuilt else 0.0
-        a_clip = np.clip(np.nan_to_num(a_nom, nan=0.0), -1.0, 1.0)
-        v_nom = a_clip * np.asarray(base.max_joint_velocity, dtype=np.float64)
+        scale = self._action_scale
+        # nan_to_num maps ±inf to ±max float, which the clip then saturates
+        a_clip = np.minimum(np.maximum(np.nan_to_num(a_nom, nan=0.0) if invalid else a_nom,
+                                       -1.0), 1.0)
+        v_nom = a_clip * scale
         q = np.asarray(base.joint_positions(), dtype=np.float64)
-        result = self.safety_filter.filter(q, v_nom, self.psf, t=float(base.time))
+        result = self.safety_filter.filter(q, v_nom, psf, t=now)
         status = _status_name(result.status)
         if invalid:
             v_safe, status = np.zeros_like(v_nom), "invalid_action_brake"
@@ -211,12 +220,13 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             v_safe = result.v
         else:
             v_safe = v_nom
-        a_safe = np.clip(v_safe / np.asarray(base.max_joint_velocity), -1.0, 1.0)
+        a_safe = np.minimum(np.maximum(v_safe / scale, -1.0), 1.0)
         total_ms = (time.perf_counter() - t_start) * 1e3
         obs, reward, terminated, truncated, info = self.env.step(a_safe.astype(np.float32))
         info = dict(info)
         diff = a_safe - a_clip
-        intervention = float(np.linalg.norm(v_safe - v_nom))
+        dv = v_safe - v_nom
+        intervention = math.sqrt(float(dv @ dv))
         info["reward_raw"] = float(reward)
         reward = float(reward) - self.intervention_penalty * float(diff @ diff)
         info["psf"] = {

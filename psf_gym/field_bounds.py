@@ -1,0 +1,175 @@
+"""Local bounds on |∇h| and on the Hessian of a spline PSF over boxes, from a block cache.
+
+The sampled-data margin of the filter needs M_h (a Lipschitz constant of ∇h) and L_h (a
+bound on |∇h|) only on the points a sample can reach in one hold period, i.e. the box of
+half-width ρ_i around it. The global bounds of :class:`~psf_gym.field.SafetyFunction` are
+maxima over the whole grid and are dominated by the steepest cells (the buffered obstacles'
+rims), often ten times the local values where a sample actually is.
+
+The field is the tensor-product quadratic B-spline with the cell samples as coefficients.
+At a point with rounded continuous index m (per axis), ∂_a h is a convex combination of
+first differences along a of the cells m−1..m+1, ∂_aa h of second differences centred on
+those cells and ∂_ab h of mixed differences of them (nonnegative weights summing to one,
+as derived in ``SafetyFunction.hessian_bound``). Over a box, m ranges over
+``floor(u ± ρ/s + 0.5)``, so the maxima of those differences over the cell range widened by
+one cell per side bound the derivatives everywhere in it; cells outside the grid count as 0,
+exactly as the field treats them.
+
+Scanning every cell of every box costs ~20 µs per sample. Instead the nine difference maxima
+are cached per block of ``BLOCK``³ cells, filled lazily the first time a box touches the
+block (a static scene fills a few hundred blocks once; a moving one refills what the robot
+touches after each solve), and a box's bound is the maximum over the blocks covering it:
+never below the exact box bound, at most ``BLOCK − 1`` cells wider per side.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+#: Block edge [cells] of the cache.
+BLOCK = 4
+#: Cells outside the grid a box may reach: beyond two cells every coefficient is 0.
+_PAD = 4
+#: Boxes covering more blocks than this use the global bounds (they are no tighter).
+MAX_BLOCKS = 1000
+
+
+@nb.njit(cache=True, fastmath=False)
+def _cell(h, i, j, k):
+    nx, ny, nz = h.shape
+    if 0 <= i < nx and 0 <= j < ny and 0 <= k < nz:
+        return h[i, j, k]
+    return 0.0
+
+
+@nb.njit(cache=True, fastmath=False)
+def _scan(h, lo, hi, out):
+    """Max |differences| (9,) over cells lo..hi (inclusive, (3,)), written into ``out``.
+
+    Components: first differences x, y, z (both sides); second differences x, y, z; mixed
+    differences xy, xz, yz of the four 2×2 blocks that have the cell as a corner.
+    """
+    out[:] = 0.0
+    nx, ny, nz = h.shape
+    for i in range(lo[0], hi[0] + 1):
+        for j in range(lo[1], hi[1] + 1):
+            for k in range(lo[2], hi[2] + 1):
+                inner = 1 <= i < nx - 1 and 1 <= j < ny - 1 and 1 <= k < nz - 1
+                if inner:
+                    c = h[i, j, k]
+                    px, py, pz = h[i + 1, j, k], h[i, j + 1, k], h[i, j, k + 1]
+                    mxm, mym, mzm = h[i - 1, j, k], h[i, j - 1, k], h[i, j, k - 1]
+                else:
+                    c = _cell(h, i, j, k)
+                    px, py, pz = _cell(h, i + 1, j, k), _cell(h, i, j + 1, k), _cell(h, i, j, k + 1)
+                    mxm, mym = _cell(h, i - 1, j, k), _cell(h, i, j - 1, k)
+                    mzm = _cell(h, i, j, k - 1)
+                out[0] = max(out[0], abs(px - c), abs(c - mxm))
+                out[1] = max(out[1], abs(py - c), abs(c - mym))
+                out[2] = max(out[2], abs(pz - c), abs(c - mzm))
+                out[3] = max(out[3], abs(px - 2.0 * c + mxm))
+                out[4] = max(out[4], abs(py - 2.0 * c + mym))
+                out[5] = max(out[5], abs(pz - 2.0 * c + mzm))
+                for si in (-1, 1):
+                    for sj in (-1, 1):
+                        if inner:
+                            a = h[i + si, j + sj, k] - h[i + si, j, k] - h[i, j + sj, k] + c
+                            b = h[i + si, j, k + sj] - h[i + si, j, k] - h[i, j, k + sj] + c
+                            e = h[i, j + si, k + sj] - h[i, j + si, k] - h[i, j, k + sj] + c
+                        else:
+                            a = (_cell(h, i + si, j + sj, k) - _cell(h, i + si, j, k)
+                                 - _cell(h, i, j + sj, k) + c)
+                            b = (_cell(h, i + si, j, k + sj) - _cell(h, i + si, j, k)
+                                 - _cell(h, i, j, k + sj) + c)
+                            e = (_cell(h, i, j + si, k + sj) - _cell(h, i, j + si, k)
+                                 - _cell(h, i, j, k + sj) + c)
+                        out[6] = max(out[6], abs(a))
+                        out[7] = max(out[7], abs(b))
+                        out[8] = max(out[8], abs(e))
+
+
+@nb.njit(cache=True, fastmath=False)
+def _box_bounds(h, blocks, filled, lower, inv, points, radius, grad_out, hess_out, wide):
+    """Per-box (|∇h| bound, Hessian bound); ``wide[n]`` set where the box has too many blocks."""
+    nmax = np.array(h.shape, dtype=np.float64)
+    b_lo = np.empty(3, np.int64)
+    b_hi = np.empty(3, np.int64)
+    c_lo = np.empty(3, np.int64)
+    c_hi = np.empty(3, np.int64)
+    acc = np.empty(9)
+    for n in range(points.shape[0]):
+        r = radius[n] * inv
+        count = 1
+        for a in range(3):
+            u = (points[n, a] - lower[a]) * inv - 0.5
+            ulo = min(max(u - r, -3.0), nmax[a] + 2.0)
+            uhi = min(max(u + r, -3.0), nmax[a] + 2.0)
+            lo = math.floor(ulo + 0.5) - 1
+            hi = math.floor(uhi + 0.5) + 1
+            b_lo[a] = (lo + _PAD) // BLOCK
+            b_hi[a] = (hi + _PAD) // BLOCK
+            count *= b_hi[a] - b_lo[a] + 1
+        wide[n] = count > MAX_BLOCKS
+        if wide[n]:
+            continue
+        d = np.zeros(9)
+        for bi in range(b_lo[0], b_hi[0] + 1):
+            for bj in range(b_lo[1], b_hi[1] + 1):
+                for bk in range(b_lo[2], b_hi[2] + 1):
+                    if not filled[bi, bj, bk]:
+                        c_lo[0], c_lo[1], c_lo[2] = (bi * BLOCK - _PAD, bj * BLOCK - _PAD,
+                                                     bk * BLOCK - _PAD)
+                        for a in range(3):
+                            c_hi[a] = c_lo[a] + BLOCK - 1
+                        _scan(h, c_lo, c_hi, acc)
+                        blocks[bi, bj, bk, :] = acc
+                        filled[bi, bj, bk] = True
+                    for c in range(9):
+                        d[c] = max(d[c], blocks[bi, bj, bk, c])
+        grad_out[n] = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2) * inv
+        hess_out[n] = math.sqrt(d[3] ** 2 + d[4] ** 2 + d[5] ** 2
+                                + 2.0 * (d[6] ** 2 + d[7] ** 2 + d[8] ** 2)) * inv * inv
+
+
+class BlockBounds:
+    """Lazily filled block cache of difference maxima of one coefficient array.
+
+    Args:
+        h: Spline coefficients (nx, ny, nz); must not change while the cache lives (the
+            field makes a new cache with every solve).
+        lower: (3,) grid lower corner [m].
+        spacing: Voxel size [m].
+    """
+
+    def __init__(self, h: np.ndarray, lower: np.ndarray, spacing: float) -> None:
+        self._h = np.ascontiguousarray(h, dtype=np.float64)
+        self._lower = np.ascontiguousarray(lower, dtype=np.float64)
+        self._inv = 1.0 / float(spacing)
+        nb_ = tuple(-(-(n + 2 * _PAD) // BLOCK) for n in self._h.shape)
+        self._blocks = np.empty((*nb_, 9))
+        self._filled = np.zeros(nb_, dtype=np.bool_)
+
+    @property
+    def filled_blocks(self) -> int:
+        """Number of blocks computed so far."""
+        return int(self._filled.sum())
+
+    def box_bounds(self, points: np.ndarray, radius: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Bounds over the boxes of half-width ``radius`` (N,) [m] around ``points`` (N, 3).
+
+        Returns:
+            (gradient_bound (N,) [h/m], hessian_bound (N,) [h/m²], wide (N,) bool); where
+            ``wide`` is True the box covers more than :data:`MAX_BLOCKS` blocks and its two
+            entries are undefined: use the global bounds there.
+        """
+        pts = np.ascontiguousarray(points, dtype=np.float64)
+        rad = np.ascontiguousarray(radius, dtype=np.float64)
+        n = pts.shape[0]
+        grad, hess, wide = np.empty(n), np.empty(n), np.empty(n, dtype=np.bool_)
+        _box_bounds(self._h, self._blocks, self._filled, self._lower, self._inv, pts, rad,
+                    grad, hess, wide)
+        return grad, hess, wide

@@ -18,6 +18,7 @@ from psf_gym.errors import InvalidParameterError, UnknownOptionError
 
 DEFAULT_ENV = "psf_gym/FR3ReachClutter-v0"
 ALGOS = ("ppo", "sac", "td3")
+ACTION_SPACES = ("joint", "ee")
 TRAIN_FILTERS = ("on", "off", "none")
 EVAL_FILTERS = ("on", "off", "both")
 VEC_ENVS = ("auto", "dummy", "subproc")
@@ -85,6 +86,10 @@ class TrainConfig:
     eps: float = _opt(0.1, "surface sampling resolution ε of the filter [m]")
     resolution: float = _opt(0.02, "voxel size of the PSF grid [m]")
     max_episode_steps: int | None = _opt(None, "override the env's time limit [steps]")
+    action_space: str = _opt(
+        "joint", "policy action: joint velocity, or end-effector velocity (ee; the filter "
+        "still filters joint velocities)", ACTION_SPACES,
+    )
     torch_threads: int = _opt(1, "torch intra-op threads (1 is fastest for small nets)")
     device: str = _opt("cpu", "torch device")
     progress_bar: bool = _opt(True, "show a tqdm/rich progress bar")
@@ -94,6 +99,7 @@ class TrainConfig:
         _check_choice("algo", self.algo, ALGOS)
         _check_choice("filter", self.filter, TRAIN_FILTERS)
         _check_choice("vec_env", self.vec_env, VEC_ENVS)
+        _check_choice("action_space", self.action_space, ACTION_SPACES)
         _check_positive(
             timesteps=self.timesteps, n_envs=self.n_envs, learning_rate=self.learning_rate,
             batch_size=self.batch_size, buffer_size=self.buffer_size, gamma=self.gamma,
@@ -134,6 +140,10 @@ class EvaluateConfig:
     out: str = _opt("reports/eval", "output folder for results.json and the plots")
     max_episode_steps: int | None = _opt(None, "override the env's time limit [steps]")
     stochastic: bool = _opt(False, "sample the policy's actions instead of its mode")
+    action_space: str = _opt(
+        "auto", "policy action space (auto: the model's run config.json, else joint)",
+        ("auto", *ACTION_SPACES),
+    )
     eps: float = _opt(0.1, "surface sampling resolution ε of the filter [m]")
     resolution: float = _opt(0.02, "voxel size of the PSF grid [m]")
     plots: bool = _opt(True, "write the PNG plots")
@@ -145,6 +155,10 @@ class EvaluateConfig:
         if self.controller is not None and self.controller.split(":")[0] not in CONTROLLERS:
             raise UnknownOptionError("controller", self.controller, CONTROLLERS)
         _check_choice("filter", self.filter, EVAL_FILTERS)
+        _check_choice("action_space", self.action_space, ("auto", *ACTION_SPACES))
+        if self.controller is not None and self.action_space == "ee":
+            raise InvalidParameterError("scripted controllers command joint velocities: "
+                                        "use --action-space joint or auto with --controller")
         _check_positive(
             episodes=self.episodes, max_episode_steps=self.max_episode_steps, eps=self.eps,
             resolution=self.resolution,

@@ -118,6 +118,23 @@ def _policy(cfg: EvaluateConfig, env: Any) -> tuple[Any, str]:
     return make_controller(cfg.controller), f"controller:{cfg.controller}"
 
 
+def action_space_of(cfg: EvaluateConfig) -> str:
+    """The policy's action space: ``cfg.action_space``, or for ``auto`` the one recorded in
+    the training run's ``config.json`` (beside the model or one folder up, for checkpoints)."""
+    if cfg.action_space != "auto":
+        return cfg.action_space
+    if cfg.model is not None:
+        folder = Path(cfg.model).resolve().parent
+        for path in (folder / "config.json", folder.parent / "config.json"):
+            if path.is_file():
+                try:
+                    saved = json.loads(path.read_text()).get("config", {})
+                except (OSError, ValueError):
+                    continue
+                return str(saved.get("action_space", "joint"))
+    return "joint"
+
+
 def run_episodes(cfg: EvaluateConfig) -> tuple[dict[str, list[EpisodeTrace]], str]:
     """Roll out ``cfg.episodes`` episodes per filter setting; returns traces and policy label."""
     if cfg.model is not None:  # fail fast, before any env or PSF is built
@@ -127,10 +144,12 @@ def run_episodes(cfg: EvaluateConfig) -> tuple[dict[str, list[EpisodeTrace]], st
     check_env_id(cfg.env, "on")
     traces: dict[str, list[EpisodeTrace]] = {}
     label = ""
+    action_space = action_space_of(cfg)
     for mode in cfg.modes:
         env = make_env(
             cfg.env, filter=mode, seed=cfg.seed, max_episode_steps=cfg.max_episode_steps,
             wrapper_kwargs={"eps": cfg.eps, "resolution": cfg.resolution}, monitor=False,
+            action_space=action_space,
         )
         try:
             policy, label = _policy(cfg, env)

@@ -1,7 +1,8 @@
 """The explicit wrapper chain used for training and evaluation.
 
-``gym.make(id)`` → ``PSFSafetyWrapper(enabled=filter == "on")`` → ``FlattenObservation`` (only
-for dict observations) → ``Monitor``. ``filter="off"`` keeps the wrapper with the filter
+``gym.make(id)`` → ``PSFSafetyWrapper(enabled=filter == "on")`` → ``EndEffectorVelocityAction``
+(only for ``action_space="ee"``) → ``FlattenObservation`` (only for dict observations) →
+``Monitor``. ``filter="off"`` keeps the wrapper with the filter
 disabled so h, interventions-that-would-have-been and timings are still logged;
 ``filter="none"`` skips it altogether (the bare env, e.g. a throughput baseline or a
 non-psf-gym env such as ``Pendulum-v1``).
@@ -18,6 +19,8 @@ import gymnasium as gym
 from psf_gym.errors import InvalidParameterError, UnknownOptionError
 
 FILTER_SETTINGS = ("on", "off", "none")
+#: ``joint``: the env's normalized joint velocity; ``ee``: normalized end-effector velocity.
+ACTION_SPACES = ("joint", "ee")
 
 
 def psf_env_ids() -> tuple[str, ...]:
@@ -55,6 +58,7 @@ def make_env(
     wrapper_kwargs: dict[str, Any] | None = None,
     monitor: bool = True,
     env_kwargs: dict[str, Any] | None = None,
+    action_space: str = "joint",
 ) -> gym.Env:
     """Build one environment with the standard wrapper chain.
 
@@ -67,11 +71,17 @@ def make_env(
         wrapper_kwargs: Extra ``PSFSafetyWrapper`` arguments (``eps``, ``resolution``, ...).
         monitor: Add SB3's ``Monitor`` (episode return/length/success in ``info``).
         env_kwargs: Extra ``gym.make`` keyword arguments.
+        action_space: ``"joint"`` or ``"ee"`` (:class:`~psf_gym.wrappers.EndEffectorVelocityAction`
+            outside the safety filter, which still filters joint velocities).
 
     Returns:
         The wrapped env.
     """
     check_env_id(env_id, filter)
+    if action_space not in ACTION_SPACES:
+        raise UnknownOptionError("action space", action_space, ACTION_SPACES)
+    if action_space == "ee" and env_id not in psf_env_ids():
+        raise UnknownOptionError("env id (action_space='ee')", env_id, psf_env_ids())
     kwargs = dict(env_kwargs or {})
     if max_episode_steps is not None:
         kwargs["max_episode_steps"] = int(max_episode_steps)
@@ -82,6 +92,10 @@ def make_env(
         from psf_gym.wrappers import PSFSafetyWrapper
 
         env = PSFSafetyWrapper(env, enabled=(filter == "on"), **(wrapper_kwargs or {}))
+    if action_space == "ee":
+        from psf_gym.wrappers import EndEffectorVelocityAction
+
+        env = EndEffectorVelocityAction(env)
     if isinstance(env.observation_space, gym.spaces.Dict):
         env = gym.wrappers.FlattenObservation(env)
     if monitor:

@@ -105,6 +105,7 @@ def train(cfg: TrainConfig) -> TrainResult:
     venv = make_vec_env(
         cfg.env, cfg.n_envs, filter=cfg.filter, seed=cfg.seed, vec_env=cfg.vec_env,
         max_episode_steps=cfg.max_episode_steps, wrapper_kwargs=wrapper_kwargs,
+        action_space=cfg.action_space,
     )
     try:
         hp = hyperparameters(cfg)

@@ -1,5 +1,7 @@
-"""Gymnasium wrappers: :class:`PSFSafetyWrapper` filters actions for full-body safety."""
+"""Gymnasium wrappers: :class:`PSFSafetyWrapper` filters actions for full-body safety;
+:class:`EndEffectorVelocityAction` gives a policy a task-space action on top of it."""
 
+from psf_gym.wrappers.ee_action import EndEffectorVelocityAction
 from psf_gym.wrappers.psf_safety import PSFSafetyWrapper
 
-__all__ = ["PSFSafetyWrapper"]
+__all__ = ["EndEffectorVelocityAction", "PSFSafetyWrapper"]

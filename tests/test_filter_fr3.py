@@ -88,11 +88,9 @@ def test_braking_is_always_feasible_and_daqp_matches_osqp(setup):
         v = _adversarial(robot, samples, psf, q, rng)
         a, b = fd.filter(q, v, psf), fo.filter(q, v, psf)
         assert a.status is b.status and a.violation <= 1e-8 and b.violation <= 1e-8
-        # DAQP's active set is exact; OSQP can hit its iteration cap on a degenerate QP
-        # and the filter then answers with the (certified, more cautious) secant QP
-        assert np.sum((a.v - v) ** 2) <= np.sum((b.v - v) ** 2) + 1e-9
-        same += bool(np.allclose(a.v, b.v, atol=1e-6))
-    assert same >= 6
+        np.testing.assert_allclose(a.v, b.v, atol=1e-6)
+        same += 1
+    assert same == 8
 
 
 def _reach(robot, samples, psf, goal, f=None, steps=400, gain=3.0):

@@ -127,11 +127,16 @@ class DaqpSolver(QPSolver):
 
 
 class OsqpSolver(QPSolver):
-    """Operator-splitting solver OSQP (the seed paper's), high-accuracy settings, polished."""
+    """Operator-splitting solver OSQP (the seed paper's), polished.
+
+    ADMM converges only linearly, and at 1e-10 it can run into its iteration cap on a
+    degenerate QP (more active rows than variables); 1e-7 followed by polishing (an exact
+    solve on the guessed active set) returns DAQP's solution to ~1e-16 on the test set.
+    """
 
     name = "osqp"
     DEFAULTS: ClassVar[dict] = {
-        "eps_abs": 1e-10, "eps_rel": 1e-10, "eps_prim_inf": 1e-9, "eps_dual_inf": 1e-9,
+        "eps_abs": 1e-7, "eps_rel": 1e-7, "eps_prim_inf": 1e-9, "eps_dual_inf": 1e-9,
         "max_iter": 200000, "polishing": True, "polish_refine_iter": 10,
         "warm_starting": True, "verbose": False, "adaptive_rho": True}
 

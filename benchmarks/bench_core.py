@@ -5,8 +5,11 @@ boxes. Figures (medians of many repeats, after compilation, same run as their ba
 
 * analytic path: ``buffer_shapes`` (rasterize 10 primitives inflated by 0.15 m + border) vs
   evaluating every shape on every cell centre with numpy (naive);
-* voxel path: ``buffer`` of an arbitrary occupancy (the shapes plus a random point cloud)
-  through our exact EDT vs :func:`scipy.ndimage.distance_transform_edt`;
+* voxel path: ``buffer`` of an arbitrary occupancy (the shapes plus a random point cloud):
+  the windowed transform (exact below the radius, what a threshold needs) vs the same buffer
+  through the envelope EDT (the previous method) vs thresholding
+  :func:`scipy.ndimage.distance_transform_edt`; and the exact squared EDT itself (windowed
+  when that is provably exact, else envelopes) vs the envelopes alone and scipy;
 * 1000-point ``evaluate`` / ``query`` (value, gradient, dh/dt), random and clustered points,
   vs scipy's ``RegularGridInterpolator`` (trilinear values only, no gradient);
 * ``SafetyFunction.update`` at 100^3 (copy, finiteness check and the dh/dt field).
@@ -19,6 +22,7 @@ Run: ``python benchmarks/bench_core.py [--repeats N]``.
 from __future__ import annotations
 
 import argparse
+import importlib
 import time
 
 import numpy as np
@@ -100,6 +104,30 @@ def main(argv: list[str] | None = None) -> dict:
     timed("buffer_cells_s", lambda: buffer(occ, grid.spacing, INFLATE), edt_rep)
     timed("buffer_points_s",
           lambda: buffer(occ, grid.spacing, INFLATE, occupancy_kind="points"), edt_rep)
+    bmod = importlib.import_module("psf_gym.buffer")
+    # The previous method: the envelope (Felzenszwalb-Huttenlocher) transform everywhere.
+    timed("edt_envelope_s", lambda: bmod._edt(occ, False), edt_rep)
+    windowed = buffer(occ, grid.spacing, INFLATE)
+    faces = bmod._faces(True)
+
+    def previous_buffer():
+        free = np.empty(occ.shape, dtype=bool)
+        bmod._threshold(bmod._edt(occ, True), faces, grid.spacing, INFLATE, free)
+        return free
+
+    timed("buffer_cells_exact_edt_s", previous_buffer, edt_rep)
+    assert np.array_equal(previous_buffer(), windowed)
+    # scipy baseline of the "points" buffer: its EDT, the border planes, the threshold.
+    wall = [np.minimum(np.arange(n) + 0.5, n - 0.5 - np.arange(n)) for n in grid.shape]
+    ext = np.minimum(np.minimum(wall[0][:, None, None], wall[1][None, :, None]),
+                     wall[2][None, None, :])  # distance [cells] to the border planes
+
+    def scipy_buffer():
+        return np.minimum(ndimage.distance_transform_edt(~occ), ext) * grid.spacing >= INFLATE
+
+    timed("scipy_buffer_points_s", scipy_buffer, edt_rep)
+    assert np.array_equal(scipy_buffer(),
+                          buffer(occ, grid.spacing, INFLATE, occupancy_kind="points"))
     assert np.array_equal(np.sqrt(squared_edt(occ)), ndimage.distance_transform_edt(~occ))
 
     free = buffer_shapes(grid, shapes, INFLATE)
@@ -129,6 +157,9 @@ def main(argv: list[str] | None = None) -> dict:
 
     res["ratio_rasterize_vs_naive"] = res["naive_rasterize_s"] / res["rasterize_s"]
     res["ratio_scipy_edt_vs_ours"] = res["scipy_edt_s"] / res["edt_points_s"]
+    res["ratio_envelope_edt_vs_ours"] = res["edt_envelope_s"] / res["edt_points_s"]
+    res["ratio_buffer_exact_vs_windowed"] = res["buffer_cells_exact_edt_s"] / res["buffer_cells_s"]
+    res["ratio_buffer_scipy_vs_ours"] = res["scipy_buffer_points_s"] / res["buffer_points_s"]
     res["ratio_trilinear_vs_evaluate"] = res["scipy_trilinear_1000_s"] / res["evaluate_1000_s"]
 
     rows = [
@@ -136,9 +167,12 @@ def main(argv: list[str] | None = None) -> dict:
         ("  + border = buffer_shapes (analytic path)", "rasterize_buffer_s", "<= 2 ms"),
         ("  naive: every shape on every cell (numpy)", "naive_rasterize_s", ""),
         ("exact squared EDT, 100^3 (ours, numba)", "edt_points_s", "<= 20 ms"),
+        ("  envelope transform everywhere (previous)", "edt_envelope_s", ""),
         ("  scipy.ndimage.distance_transform_edt", "scipy_edt_s", ""),
-        ("buffer(occ, cells): EDT to cubes + border", "buffer_cells_s", ""),
-        ("buffer(occ, points): EDT to centres + border", "buffer_points_s", ""),
+        ("buffer(occ, cells): windowed EDT + border", "buffer_cells_s", "<= 20 ms"),
+        ("  same through the envelope EDT (previous)", "buffer_cells_exact_edt_s", ""),
+        ("buffer(occ, points): windowed EDT + border", "buffer_points_s", ""),
+        ("  scipy EDT + border + threshold", "scipy_buffer_points_s", ""),
         ("evaluate 1000 random points (1 thread)", "evaluate_1000_s", "<= 0.1 ms"),
         ("evaluate 1000 clustered points", "evaluate_1000_clustered_s", ""),
         ("query 1000 points (+ dh/dt)", "query_1000_s", ""),
@@ -152,6 +186,9 @@ def main(argv: list[str] | None = None) -> dict:
     res["p10_s"] = dict(_P10)
     print(f"ratios (same run): rasterize naive/ours {res['ratio_rasterize_vs_naive']:.1f}x, "
           f"EDT scipy/ours {res['ratio_scipy_edt_vs_ours']:.2f}x, "
+          f"EDT envelope/ours {res['ratio_envelope_edt_vs_ours']:.2f}x, "
+          f"buffer exact-EDT/windowed {res['ratio_buffer_exact_vs_windowed']:.2f}x, "
+          f"buffer scipy/ours {res['ratio_buffer_scipy_vs_ours']:.2f}x, "
           f"trilinear scipy/evaluate {res['ratio_trilinear_vs_evaluate']:.1f}x")
     return res
 

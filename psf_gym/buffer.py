@@ -15,6 +15,11 @@ numba and parallel over lines. Two obstacle models:
 
 A border face counts as an obstacle plane lying on that face of the grid box.
 
+:func:`buffer` only needs "clearance >= r", so for radii up to :data:`WINDOW_MAX_TAPS` cells it
+replaces the y/z envelopes by a min-plus convolution over the taps ``|Δ| <= ceil(r/s) + 1``
+(contiguous float32 SIMD loops, exact below that window, see :func:`_edt_window`): same result
+as thresholding the exact transform, ~3x faster at 100^3 and r = 7.5 cells.
+
 Guarantee (tested in ``tests/test_buffer.py``): :class:`psf_gym.field.SafetyFunction`
 interpolates with a quadratic B-spline whose weights are nonnegative and vanish outside the
 cells with centres within 1.5 cells per axis, so a positive value at ``y`` requires a free
@@ -43,6 +48,7 @@ from psf_gym.errors import (
 )
 from psf_gym.field import FOOTPRINT_CELLS
 from psf_gym.geometry import Shape
+from psf_gym.poisson._threads import kernel_threads
 
 __all__ = [
     "buffer",
@@ -54,6 +60,12 @@ __all__ = [
 ]
 
 _KINDS = ("cells", "points")
+EXACT_TRY_TAPS = 16
+"""Half-width [cells] of the windowed transform that exact queries try first: if its largest
+value is below ``(w + 1/2)^2`` it is exact everywhere (else the envelope transform runs)."""
+WINDOW_MAX_TAPS = 24
+"""Largest half-width [cells] of the windowed transform used by :func:`buffer`; beyond it the
+exact envelope transform is cheaper (the windowed passes cost ~2 x half-width per cell)."""
 
 
 def discretization_margin(spacing: float) -> float:
@@ -82,8 +94,11 @@ def _line(f, out, v, z, cells):
     """1D min-convolution of ``f`` with ``x^2`` (points) or the cube gap kernel (cells).
 
     Builds the lower envelope of the parabolas ``f[q] + (x - q)^2`` over finite ``f``
-    (vertices ``v``, boundaries ``z``) and reads it at ``p`` or at ``p -/+ 1/2``. Inputs are
-    integers or quarter-integers, so every output is exact in float64.
+    (vertices ``v``) and reads it at ``p`` or at ``p -/+ 1/2``. Each boundary between two
+    envelope parabolas is kept as a fraction ``z[0, k] / z[1, k]`` (denominator > 0; ``-inf`` =
+    -1/0, ``+inf`` = 1/0) and compared by cross-multiplication, so no division sits on the
+    critical path. Inputs are integers or quarter-integers and every product stays below
+    2^53, so every comparison and output is exact in float64.
     """
     n = f.shape[0]
     k = -1
@@ -92,28 +107,34 @@ def _line(f, out, v, z, cells):
         if fq == np.inf:
             continue
         aq = fq + q * q
-        s = -np.inf
+        num = 0.0
+        den = 0.0
         while k >= 0:
             p = v[k]
             num = aq - (f[p] + p * p)
             den = 2.0 * (q - p)
-            # Pop while the new parabola's intersection s = num / den lies left of z[k];
-            # compared as num <= den * z[k] (den > 0) so the division runs once per push.
-            if num > den * z[k]:
-                s = num / den
+            # Pop while the new intersection num / den lies at or left of z[k]. z[0] = -inf
+            # (den 0, num -1) never pops: num * 0 > -den.
+            if num * z[1, k] > z[0, k] * den:
                 break
             k -= 1
         k += 1
         v[k] = q
-        z[k] = s
-        z[k + 1] = np.inf
+        if k == 0:
+            z[0, 0] = -1.0
+            z[1, 0] = 0.0
+        else:
+            z[0, k] = num
+            z[1, k] = den
+        z[0, k + 1] = 1.0  # +inf
+        z[1, k + 1] = 0.0
     if k < 0:
         out[:] = np.inf
         return
     if not cells:
         j = 0
         for p in range(n):
-            while z[j + 1] < p:
+            while z[0, j + 1] < p * z[1, j + 1]:
                 j += 1
             e = p - v[j]
             out[p] = e * e + f[v[j]]
@@ -122,9 +143,9 @@ def _line(f, out, v, z, cells):
     jr = 0
     for p in range(n):
         xl, xr = p - 0.5, p + 0.5
-        while z[jl + 1] < xl:
+        while z[0, jl + 1] < xl * z[1, jl + 1]:
             jl += 1
-        while z[jr + 1] < xr:
+        while z[0, jr + 1] < xr * z[1, jr + 1]:
             jr += 1
         el, er = xl - v[jl], xr - v[jr]
         out[p] = min(f[p], min(el * el + f[v[jl]], er * er + f[v[jr]]))
@@ -132,28 +153,29 @@ def _line(f, out, v, z, cells):
 
 @nb.njit(cache=True)
 def _pass_x(occ, d, j, cells):
-    # Nearest occupied index along x by two sweeps on the 0/inf input, vectorized along the
-    # contiguous z so the strided axis costs nothing extra.
+    # Nearest occupied index along x by two sweeps, vectorized along the contiguous z. The
+    # state is float32 (exact: indices and FAR < 2^24) and updated arithmetically, never by a
+    # conditional store: those compile to masked stores, which are microcoded on AMD.
     nx, _, nz = occ.shape
-    far = 1 << 40
-    last = np.full(nz, -far)
+    far = np.float32(1 << 22)
+    half = np.float32(1 << 21)
+    last = np.full(nz, -far, dtype=np.float32)
     for i in range(nx):
+        fi = np.float32(i)
         for k in range(nz):
-            if occ[i, j, k]:
-                last[k] = i
-            d[i, j, k] = i - last[k]
+            o = np.float32(occ[i, j, k])
+            last[k] = last[k] + o * (fi - last[k])
+            d[i, j, k] = fi - last[k]
     last[:] = far
     for i in range(nx - 1, -1, -1):
+        fi = np.float32(i)
         for k in range(nz):
-            if occ[i, j, k]:
-                last[k] = i
-            g = min(d[i, j, k], last[k] - i)
-            if g >= far // 2:
-                d[i, j, k] = np.inf
-            elif cells and g > 0:
-                d[i, j, k] = (g - 0.5) * (g - 0.5)
-            else:
-                d[i, j, k] = g * g
+            o = np.float32(occ[i, j, k])
+            last[k] = last[k] + o * (fi - last[k])
+            g = min(np.float32(d[i, j, k]), last[k] - fi)
+            e = g - np.float32(0.5) if cells else g
+            v = e * e if g > 0 else np.float32(0.0)
+            d[i, j, k] = np.inf if g >= half else v
 
 
 @nb.njit(cache=True)
@@ -162,7 +184,7 @@ def _pass_yz(d, i, cells):
     _, ny, nz = d.shape
     buf = np.empty((nz, ny))
     out = np.empty(max(ny, nz))
-    v, z = np.empty(max(ny, nz), np.int64), np.empty(max(ny, nz) + 1)
+    v, z = np.empty(max(ny, nz), np.int64), np.empty((2, max(ny, nz) + 1))
     for j in range(ny):
         for k in range(nz):
             buf[k, j] = d[i, j, k]
@@ -187,6 +209,86 @@ def _edt(occ, cells):
     for i in nb.prange(nx):
         _pass_yz(d, i, cells)
     return d
+
+
+@nb.njit(cache=True, inline="always")
+def _taps(w, cells):
+    # Kernel w(Δ)^2 for Δ = 0..W: the per-axis squared gap to a point (Δ) or a cube (Δ - 1/2).
+    t = np.empty(w + 1)
+    t[0] = 0.0
+    for a in range(1, w + 1):
+        g = a - 0.5 if cells else float(a)
+        t[a] = g * g
+    return t
+
+
+@nb.njit(cache=True)
+def _min2(out, prev, lo, hi, t):
+    # Its own function (not inline="always") so that LLVM vectorizes it on its own: inlined
+    # into the pass loop, the aliasing of the swapped buffers kept it scalar.
+    for k in range(out.shape[0]):
+        out[k] = min(prev[k], min(lo[k], hi[k]) + t)
+
+
+@nb.njit(cache=True, parallel=True)
+def _edt_window(occ, cells, w):
+    """Squared distance [cells^2] that is exact wherever it is below ``(w + 1/2)^2``.
+
+    Same passes as :func:`_edt` (exact x pass), but the y and z passes take the minimum over
+    the taps ``|Δ| <= w`` only: a brute-force min-plus convolution, one contiguous SIMD loop per
+    tap. Wherever the exact value is below ``(w + 1/2)^2`` its minimizer lies within the taps of
+    both passes, so the value is exact there; elsewhere the result is >= the exact value (hence
+    >= ``(w + 1/2)^2``). That is all a threshold at a radius below ``w`` cells needs. Values are
+    float32: they are integers or quarter-integers below 2^22, exact in float32, and 8 SIMD
+    lanes instead of 4.
+    """
+    nx, ny, nz = occ.shape
+    d = np.empty((nx, ny, nz), dtype=np.float32)
+    taps = _taps(w, cells).astype(np.float32)
+    for j in nb.prange(ny):
+        _pass_x(occ, d, j, cells)
+    inf = np.float32(np.inf)
+    rz = nz + 2 * w
+    size = ny * rz
+    for i in nb.prange(nx):
+        # Each pass is w calls of one long contiguous min-plus loop over the whole slab: the
+        # source is padded with w rows (y) or w columns (z) of inf so that every cell sees
+        # all taps, and the running minimum ping-pongs between two buffers (an in-place min
+        # compiles to a masked store, microcoded on AMD).
+        py = np.full((ny + 2 * w) * nz, inf)
+        py[w * nz:(w + ny) * nz] = d[i].ravel()
+        cur = py[w * nz:(w + ny) * nz].copy()
+        nxt = np.empty(ny * nz, dtype=np.float32)
+        for a in range(1, w + 1):
+            _min2(nxt, cur, py[(w - a) * nz:(w - a + ny) * nz],
+                  py[(w + a) * nz:(w + a + ny) * nz], taps[a])
+            cur, nxt = nxt, cur
+        pz = np.full(size, inf)
+        for j in range(ny):
+            pz[j * rz + w:j * rz + w + nz] = cur[j * nz:(j + 1) * nz]
+        cz = pz.copy()
+        tmp = np.empty(size, dtype=np.float32)
+        for a in range(1, w + 1):
+            _min2(tmp[w:size - w], cz[w:size - w], pz[w - a:size - w - a],
+                  pz[w + a:size - w + a], taps[a])
+            cz, tmp = tmp, cz
+        for j in range(ny):
+            d[i, j, :] = cz[j * rz + w:j * rz + w + nz]
+    return d
+
+
+def _exact_sq(occ: np.ndarray, cells: bool) -> np.ndarray:
+    """Exact squared distance [cells^2] (float64), through the windowed transform if it can.
+
+    :func:`_edt_window` is >= the exact value everywhere and equal to it wherever that is below
+    ``(w + 1/2)^2``; so when all of its values are below that bound, it *is* the exact
+    transform. Cluttered scenes pass (~4x faster than the envelopes); sparse ones pay the try.
+    """
+    w = EXACT_TRY_TAPS
+    d = _edt_window(occ, cells, w)
+    if float(d.max()) < (w + 0.5) ** 2:
+        return d.astype(np.float64)
+    return _edt(occ, cells)
 
 
 @nb.njit(cache=True, inline="always")
@@ -277,7 +379,9 @@ def squared_edt(occupancy) -> np.ndarray:
     Args:
         occupancy: (nx, ny, nz) bool.
     """
-    return _edt(_occupancy(occupancy), False)
+    occ = _occupancy(occupancy)
+    with kernel_threads():
+        return _exact_sq(occ, False)
 
 
 def distance_transform(occupancy, spacing: float, *, occupancy_kind: str = "cells",
@@ -298,7 +402,9 @@ def distance_transform(occupancy, spacing: float, *, occupancy_kind: str = "cell
     s = _spacing(spacing)
     if occupancy_kind not in _KINDS:
         raise UnknownOptionError("occupancy_kind", occupancy_kind, _KINDS)
-    sq = _clearance_sq(_edt(occ, occupancy_kind == "cells"), _faces(border))
+    faces = _faces(border)
+    with kernel_threads():
+        sq = _clearance_sq(_exact_sq(occ, occupancy_kind == "cells"), faces)
     return np.sqrt(sq) * s
 
 
@@ -334,8 +440,18 @@ def buffer(occupancy, spacing: float, radius: float, *, border=True,
     if occupancy_kind not in _KINDS:
         raise UnknownOptionError("occupancy_kind", occupancy_kind, _KINDS)
     free = np.empty(occ.shape, dtype=np.bool_)
-    # One fused pass: border planes, threshold and the largest clearance.
-    best = _threshold(_edt(occ, occupancy_kind == "cells"), _faces(border), sp, r, free)
+    cells = occupancy_kind == "cells"
+    faces = _faces(border)
+    taps = math.ceil(r / sp) + 1
+    # Only "clearance >= r" is asked: the windowed transform is exact below (taps + 1/2)
+    # cells > r / spacing + 1, so the threshold equals that of the exact distances.
+    windowed = taps <= WINDOW_MAX_TAPS
+    with kernel_threads():  # all cores unless the machine is oversubscribed
+        d2 = _edt_window(occ, cells, taps) if windowed else _exact_sq(occ, cells)
+        # One fused pass: border planes, threshold and the largest clearance.
+        best = _threshold(d2, faces, sp, r, free)
+        if not free.any() and windowed:
+            best = _threshold(_exact_sq(occ, cells), faces, sp, r, free)  # exact, for the message
     if not free.any():
         raise EmptyFreeSpaceError(
             f"buffer radius {r:.6g} m leaves no free cell; the largest radius that "

@@ -18,6 +18,7 @@ from psf_gym.buffer import buffer, discretization_margin
 from psf_gym.errors import EmptyFreeSpaceError, InvalidParameterError, UnknownOptionError
 from psf_gym.field import SafetyFunction
 from psf_gym.grid import VoxelGrid
+from psf_gym.interior import extend_interior
 from psf_gym.poisson import solve
 
 Border = bool | Sequence[bool]
@@ -85,6 +86,10 @@ class PSFPipeline:
         tol: Relative residual of a cold solve.
         warm_tol: Relative residual of a warm update.
         forcing: Poisson forcing f < 0.
+        interior_layers: Occupied cell layers given negative values (see
+            :mod:`psf_gym.interior`) so that ∇h inside the buffer points back to free space;
+            0 (default) keeps the solver's zeros. Scenes with moving obstacles need it
+            (``PSFSafetyWrapper`` uses :data:`~psf_gym.interior.INTERIOR_LAYERS` there).
     """
 
     def __init__(
@@ -97,6 +102,7 @@ class PSFPipeline:
         tol: float = 1e-6,
         warm_tol: float = 1e-4,
         forcing: float = -1.0,
+        interior_layers: int = 0,
     ) -> None:
         if not np.isfinite(clearance) or clearance < 0:
             raise InvalidParameterError(
@@ -107,8 +113,13 @@ class PSFPipeline:
         self.margin = discretization_margin(grid.spacing)
         self.border = _border_faces(border)
         self.method, self.tol, self.warm_tol, self.forcing = method, tol, warm_tol, forcing
+        if int(interior_layers) != interior_layers or not 0 <= interior_layers <= 100:
+            raise InvalidParameterError(
+                f"interior_layers must be an integer in [0, 100], got {interior_layers}")
+        self.interior_layers = int(interior_layers)
         self.psf: SafetyFunction | None = None
         self.free: np.ndarray | None = None
+        self._solution: np.ndarray | None = None  # the solver's h (0 on occupied cells)
         self._border_mask: dict[float, np.ndarray] = {}
 
     @property
@@ -167,7 +178,7 @@ class PSFPipeline:
                 "use a smaller eps, a finer resolution or fewer obstacles"
             )
         warm = self.psf is not None
-        initial = self.psf.h if warm else None
+        initial = self._solution if warm else None
         res = solve(
             free,
             self.grid.spacing,
@@ -177,10 +188,12 @@ class PSFPipeline:
             method=self.method,
         )
         t3 = time.perf_counter()
+        self._solution = res.h
+        h = extend_interior(res.h, free, self.interior_layers) if self.interior_layers else res.h
         if warm:
-            self.psf.update(res.h, t)
+            self.psf.update(h, t)
         else:
-            self.psf = SafetyFunction(self.grid, res.h, t=t)
+            self.psf = SafetyFunction(self.grid, h, t=t)
         self.free = free
         t4 = time.perf_counter()
         ms = 1e3
@@ -193,3 +206,4 @@ class PSFPipeline:
         """Forget the current PSF so the next build is a cold solve."""
         self.psf = None
         self.free = None
+        self._solution = None

@@ -206,3 +206,70 @@ def test_guarantee_fails_without_margin():
     y = _probe_points(grid, rng, ball.center[None], 0.2)
     val, _ = sf.evaluate(y)
     assert ball.signed_distance(y[val > 0]).min() < r - 0.5 * grid.spacing
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.tuples(*[st.integers(1, 30)] * 3),
+       st.sampled_from([0.002, 0.02, 0.2]), st.floats(0.01, 1.5),
+       st.sampled_from(["cells", "points"]), st.booleans())
+def test_windowed_buffer_equals_exact_threshold(seed, shape, density, radius_cells, kind, border):
+    """buffer()'s windowed transform gives exactly the threshold of the exact distances."""
+    import importlib
+
+    mod = importlib.import_module("psf_gym.buffer")
+    occ = np.random.default_rng(seed).random(shape) < density
+    if not occ.any():
+        occ[tuple(s // 2 for s in shape)] = True
+    spacing = 0.05
+    radius = radius_cells * spacing * 10.0  # 0.5 .. 15 cells: window half-widths 2 .. 16
+    d = distance_transform(occ, spacing, occupancy_kind=kind, border=border)
+    expect = d >= radius
+    assert math.ceil(radius / spacing) + 1 <= mod.WINDOW_MAX_TAPS
+    if expect.any():
+        np.testing.assert_array_equal(
+            buffer(occ, spacing, radius, occupancy_kind=kind, border=border), expect)
+    else:
+        with pytest.raises(EmptyFreeSpaceError, match=f"{float(d.max()):.6g} m"):
+            buffer(occ, spacing, radius, occupancy_kind=kind, border=border)
+
+
+def test_windowed_transform_exact_below_window_and_bounded_above():
+    import importlib
+
+    mod = importlib.import_module("psf_gym.buffer")
+    occ = np.random.default_rng(2).random((40, 35, 30)) < 0.001
+    for cells in (True, False):
+        exact = mod._edt(occ, cells)
+        for w in (1, 3, 7):
+            win = mod._edt_window(occ, cells, w).astype(np.float64)
+            below = exact < (w + 0.5) ** 2
+            np.testing.assert_array_equal(win[below], exact[below])
+            assert np.all(win[~below] >= (w + 0.5) ** 2)
+            assert np.all(win >= exact)
+    # Radii beyond the window use the exact transform: same contract.
+    occ = np.zeros((64, 60, 62), bool)
+    occ[10, 20, 30] = occ[50, 40, 12] = True
+    radius = (mod.WINDOW_MAX_TAPS + 2) * 0.01
+    for kind in ("cells", "points"):
+        d = distance_transform(occ, 0.01, occupancy_kind=kind, border=False)
+        got = buffer(occ, 0.01, radius, occupancy_kind=kind, border=False)
+        np.testing.assert_array_equal(got, d >= radius)
+
+
+def test_exact_transform_takes_the_window_only_when_provably_exact(monkeypatch):
+    import importlib
+
+    mod = importlib.import_module("psf_gym.buffer")
+    calls = []
+    real = mod._edt
+    monkeypatch.setattr(mod, "_edt", lambda occ, cells: calls.append(cells) or real(occ, cells))
+    rng = np.random.default_rng(4)
+    dense = rng.random((30, 28, 26)) < 0.05  # every centre within a few cells of an obstacle
+    sparse = np.zeros((60, 50, 40), bool)
+    sparse[3, 4, 5] = True  # distances far beyond the tried window
+    for occ, fallback in ((dense, False), (sparse, True)):
+        calls.clear()
+        np.testing.assert_array_equal(np.sqrt(squared_edt(occ)),
+                                      ndimage.distance_transform_edt(~occ))
+        np.testing.assert_array_equal(distance_transform(occ, 1.0), np.sqrt(real(occ, True)))
+        assert (len(calls) == 2) == fallback

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import scipy.sparse as sp
@@ -392,10 +394,154 @@ def test_window_boxes_cover_margin_and_merge():
 
 def test_thread_setting():
     from psf_gym.poisson import get_threads, set_threads
+    from psf_gym.poisson._threads import thread_mode
 
-    old = get_threads()
+    old = thread_mode()
     with pytest.raises(InvalidParameterError, match="threads"):
         set_threads(0)
     set_threads(1)
     assert get_threads() == 1
     set_threads(old)
+
+
+# --- split (red-black contiguous) finest level -----------------------------------------------
+
+
+def _natural_and_split(shape, seed):
+    """A random masked problem loaded into a natural Level and its SplitFine twin."""
+    from psf_gym.poisson.hierarchy import Level
+    from psf_gym.poisson.split_level import SplitFine
+
+    rng = np.random.default_rng(seed)
+    free = rng.random(shape) < 0.8
+    nat = Level(shape, 0.05)
+    nat.parallel = False
+    from psf_gym.poisson import _stencil as stn
+
+    stn.load_mask(nat.m, free)
+    spl = SplitFine(shape)
+    spl.spacing = 0.05
+    spl.load_mask(free)
+    x0 = rng.normal(size=shape)
+    stn.load_padded(nat.x, x0, nat.m)
+    assert spl.load(spl.x, x0) == 0
+    b0 = rng.normal(size=shape)
+    stn.load_padded(nat.b, b0, nat.m)
+    spl.load(spl.b, b0)
+    return free, nat, spl
+
+
+def _split_to_natural(spl):
+    out = np.empty(spl.shape)
+    spl.store(out)
+    return out
+
+
+@pytest.mark.parametrize("shape", [(9, 12, 11), (16, 15, 14), (5, 4, 1), (7, 6, 2)])
+@pytest.mark.parametrize("parallel", [False, True])
+def test_split_kernels_match_natural_layout(shape, parallel):
+    """Same sweeps (bitwise), residual/restriction and prolongation as the natural kernels."""
+    from psf_gym.poisson import _split_io as sp_
+    from psf_gym.poisson import _stencil as stn
+    from psf_gym.poisson.hierarchy import Level
+
+    free, nat, spl = _natural_and_split(shape, seed=sum(shape))
+    spl.parallel = parallel
+    np.testing.assert_array_equal(_split_to_natural(spl), nat.x[1:-1, 1:-1, 1:-1])
+    for const, bc in ((True, -1.3), (False, 0.0)):
+        nat_b = stn.dummy_rhs() if const else nat.b
+        spl_b = np.zeros((1, 1, 1, 1)) if const else spl.b
+        for _ in range(2):
+            nat.sweep(nat_b, bc, const, 1.15)
+        spl.sweep(spl_b, bc, const, 1.15, 2)  # fused when serial
+        np.testing.assert_array_equal(_split_to_natural(spl), nat.x[1:-1, 1:-1, 1:-1])
+        cshape = tuple((n + 1) // 2 for n in shape)
+        coarse_a, coarse_b = Level(cshape, 0.1, coarse=True), Level(cshape, 0.1, coarse=True)
+        for c in (coarse_a, coarse_b):
+            c.m[1:-1, 1:-1, 1:-1] = 1
+        r2_nat = nat.restrict_residual(nat_b, bc, const, coarse_a)
+        r2_spl = spl.restrict_residual(spl_b, bc, const, coarse_b)
+        assert r2_spl == pytest.approx(r2_nat, rel=1e-12)
+        np.testing.assert_allclose(coarse_b.b, coarse_a.b, rtol=1e-12, atol=1e-12)
+        assert spl.residual_norm2(spl_b, bc, const) == pytest.approx(r2_nat, rel=1e-12)
+        ec = np.random.default_rng(1).normal(size=coarse_a.x.shape)
+        coarse_a.x[...] = ec
+        coarse_b.x[...] = ec
+        nat.add_prolonged(coarse_a)
+        spl.add_prolonged(coarse_b)
+        np.testing.assert_array_equal(_split_to_natural(spl), nat.x[1:-1, 1:-1, 1:-1])
+    # Blocked cells hold 0 throughout; the ghost entries of the split arrays too.
+    assert np.all(_split_to_natural(spl)[~free] == 0.0)
+    assert np.all(spl.x[spl.m == 0] == 0.0)
+    # Local Gauss-Seidel around changed cells: the split twin of the natural kernel.
+    from psf_gym.poisson._warm import relax_around
+
+    idx = np.argwhere(np.ones(shape, bool))[:: max(1, free.size // 7)] + 1
+    relax_around(nat.x, nat.m, nat.b, 0.0, False, nat.s2, idx, len(idx))
+    sp_.relax_around(spl.x, spl.m, spl.b, 0.0, False, spl.s2, idx, len(idx))
+    np.testing.assert_array_equal(_split_to_natural(spl), nat.x[1:-1, 1:-1, 1:-1])
+
+
+def test_split_load_counts_non_finite_and_clamps():
+    from psf_gym.poisson.split_level import SplitFine
+
+    free = np.ones((4, 5, 7), bool)
+    free[1, 2, 3] = False
+    spl = SplitFine(free.shape)
+    spl.load_mask(free)
+    src = np.arange(free.size, dtype=float).reshape(free.shape) - 10.0
+    src[0, 0, 6] = np.nan
+    src[1, 2, 3] = np.inf  # on a blocked cell: stored as 0, still counted (as natural)
+    assert spl.load(spl.x, src, lo=0.0) == 2
+    out = _split_to_natural(spl)
+    expect = np.where(free, np.maximum(np.nan_to_num(src, nan=0.0, posinf=0.0), 0.0), 0.0)
+    np.testing.assert_array_equal(out, expect)
+
+
+def test_thread_auto_mode(monkeypatch):
+    import numba
+
+    from psf_gym.poisson import _threads, get_threads, set_threads
+
+    old = _threads.thread_mode()
+    try:
+        set_threads("auto")
+        cores = min(len(os.sched_getaffinity(0)), numba.config.NUMBA_NUM_THREADS)
+        monkeypatch.setattr(_threads, "_load", lambda: (0.2, 1))
+        assert get_threads() == cores
+        monkeypatch.setattr(_threads, "_load", lambda: (0.2, cores + 1))
+        assert get_threads() == 1
+        monkeypatch.setattr(_threads, "_load", lambda: (cores + 0.1, 1))
+        assert get_threads() == 1
+        monkeypatch.undo()
+        with pytest.raises(InvalidParameterError, match="auto"):
+            set_threads("many")
+        free, s = scene(12)
+        for n in (1, numba.config.NUMBA_NUM_THREADS):
+            set_threads(n)
+            assert get_threads() == n
+            assert solve(free, s, tol=1e-8).converged
+    finally:
+        set_threads(old)
+
+
+@pytest.mark.parametrize("forcing", ["const", "array"])
+def test_split_and_natural_fine_level_solve_alike(monkeypatch, forcing):
+    """The split-layout finest level changes the loops, not the iteration."""
+    from psf_gym.poisson import multigrid
+
+    free0, s = scene(26)
+    free1, _ = scene(26, offset=0.5 / 26)
+    f = -1.0 if forcing == "const" else -1.0 - np.random.default_rng(0).random(free0.shape)
+    outs = {}
+    for split in (True, False):
+        monkeypatch.setattr(multigrid, "SPLIT_FINE", split)
+        cold = solve(free0, s, forcing=f, tol=1e-9)
+        warm = solve(free1, s, forcing=f, tol=1e-6, initial=cold.h)
+        outs[split] = (cold, warm)
+    for a, b in zip(outs[True], outs[False], strict=True):
+        assert a.converged and b.converged and a.iterations == b.iterations
+        np.testing.assert_allclose(a.h, b.h, rtol=0, atol=1e-10 * b.h.max())
+        assert a.residual == pytest.approx(b.residual, rel=1e-6)
+        assert a.residual == pytest.approx(residual_rel(a.h, free0 if a is outs[True][0]
+                                                        else free1, s, f), rel=1e-6)

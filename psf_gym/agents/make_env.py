@@ -26,10 +26,10 @@ ACTION_SPACES = ("joint", "ee")
 def psf_env_ids() -> tuple[str, ...]:
     """The registered psf-gym env ids (imports :mod:`psf_gym.envs`, which registers them)."""
     try:
-        from psf_gym.envs import ENV_IDS
+        from psf_gym.envs import ENV_IDS, ROBOSUITE_ENV_IDS
     except ImportError:  # the envs package is not importable (yet): nothing registered
         return ()
-    return tuple(ENV_IDS)
+    return tuple(ENV_IDS) + tuple(ROBOSUITE_ENV_IDS)
 
 
 def check_env_id(env_id: str, filter: str = "on") -> None:

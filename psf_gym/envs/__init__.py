@@ -6,7 +6,9 @@ Importing this package registers::
     gym.make("psf_gym/FR3ReachDynamic-v0")   # moving spheres and a ball-carrying arm
 
 with string entry points (MuJoCo is only imported when an environment is made) and a
-500-step time limit (5 s at the default 100 Hz control rate).
+500-step time limit (5 s at the default 100 Hz control rate). It also registers the robosuite
+ids of :data:`ROBOSUITE_ENV_IDS` (``psf_gym/RobosuiteLift-Panda-v0``, ...); robosuite is
+imported only when one of them is made, and they need the ``robosuite`` extra.
 """
 
 from __future__ import annotations
@@ -31,6 +33,11 @@ def register_envs() -> None:
 
 register_envs()
 
+from psf_gym.integrations.robosuite import ROBOSUITE_ENV_IDS  # noqa: E402
+from psf_gym.integrations.robosuite import register as _register_robosuite  # noqa: E402
+
+_register_robosuite()  # string entry points: robosuite is imported only by gym.make
+
 
 def __getattr__(name: str):
     if name in ("FR3ReachEnv", "FR3ReachClutterEnv", "FR3ReachDynamicEnv"):
@@ -40,5 +47,5 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'psf_gym.envs' has no attribute {name!r}")
 
 
-__all__ = ["ENV_IDS", "MAX_EPISODE_STEPS", "FR3ReachClutterEnv", "FR3ReachDynamicEnv",
-           "FR3ReachEnv", "register_envs"]
+__all__ = ["ENV_IDS", "MAX_EPISODE_STEPS", "ROBOSUITE_ENV_IDS", "FR3ReachClutterEnv",
+           "FR3ReachDynamicEnv", "FR3ReachEnv", "register_envs"]

@@ -3,7 +3,8 @@
 One entry point, :func:`solve`, over three backends: geometric multigrid (numba, the default),
 red-black SOR (numba, the paper's method) and a torch backend (CUDA when available). The solver
 knows nothing of geometry: it takes a boolean ``free`` mask. The numba kernels run on
-:func:`get_threads` threads (default 1, robust on a loaded machine; see ``_threads``).
+:func:`get_threads` threads (default ``"auto"``: every core while the machine is otherwise
+idle, one thread when it is oversubscribed; see ``_threads``).
 """
 
 from __future__ import annotations

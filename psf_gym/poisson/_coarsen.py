@@ -131,6 +131,32 @@ def _free(mf, i, j, k):
     return mf[i, j, k] != 0
 
 
+@njit(inline="always", fastmath=False)
+def _extrapolate_plane(x, m, th, i):
+    n0, n1, n2 = x.shape
+    for j in range(n1):
+        for k in range(n2):
+            if m[i, j, k]:
+                continue
+            acc = 0.0
+            cnt = 0
+            for a in range(3):
+                for sg in range(2):
+                    # neighbour C on side sg of N sees N on its opposite side
+                    step = 1 if sg else -1
+                    ci = i + step if a == 0 else i
+                    cj = j + step if a == 1 else j
+                    ck = k + step if a == 2 else k
+                    if ci < 0 or cj < 0 or ck < 0 or ci >= n0 or cj >= n1 or ck >= n2:
+                        continue
+                    if m[ci, cj, ck] == 0:
+                        continue
+                    d = 2 * a + (1 - sg)
+                    acc += x[ci, cj, ck] * (1.0 - 1.0 / th[d, ci, cj, ck])
+                    cnt += 1
+            x[i, j, k] = acc / cnt if cnt else 0.0
+
+
 @njit(parallel=True, cache=True, fastmath=False)
 def extrapolate_into_blocked(x, m, th):
     """Fill blocked cells (and the ghost ring) next to free cells with boundary-consistent values.
@@ -139,64 +165,52 @@ def extrapolate_into_blocked(x, m, th):
     cells C gets the mean over them of ``x_C (1 - 1/θ_C)`` (the linear extrapolation that is
     zero at the boundary distance θ the coarse operator uses), so the trilinear prolongation
     sees the same boundary as the coarse solve. Callers re-zero ``x`` before the level is
-    relaxed again.
+    relaxed again. (Only blocked cells are written and only free ones read: planes are
+    independent.)
     """
-    n0, n1, n2 = x.shape
-    for ii in prange(n0):
-        i = np.int64(ii)  # a 0-based prange index is unsigned; keep the arithmetic signed
-        for j in range(n1):
-            for k in range(n2):
-                if m[i, j, k]:
-                    continue
-                acc = 0.0
-                cnt = 0
-                for a in range(3):
-                    for sg in range(2):
-                        # neighbour C on side sg of N sees N on its opposite side
-                        step = 1 if sg else -1
-                        ci = i + step if a == 0 else i
-                        cj = j + step if a == 1 else j
-                        ck = k + step if a == 2 else k
-                        if ci < 0 or cj < 0 or ck < 0 or ci >= n0 or cj >= n1 or ck >= n2:
-                            continue
-                        if m[ci, cj, ck] == 0:
-                            continue
-                        d = 2 * a + (1 - sg)
-                        acc += x[ci, cj, ck] * (1.0 - 1.0 / th[d, ci, cj, ck])
-                        cnt += 1
-                x[i, j, k] = acc / cnt if cnt else 0.0
+    for ii in prange(x.shape[0]):
+        _extrapolate_plane(x, m, th, np.int64(ii))  # prange indices are unsigned: keep signed
 
 
-@njit(parallel=True, cache=True, fastmath=False)
+@njit(cache=True, fastmath=False)
+def extrapolate_into_blocked_ser(x, m, th):
+    """Serial twin of :func:`extrapolate_into_blocked` (small levels: no parallel region)."""
+    for i in range(x.shape[0]):
+        _extrapolate_plane(x, m, th, i)
+
+
+@njit(cache=True, fastmath=False)
 def fold_blocked(rc, mc, weight):
     """Move the restricted residual of blocked coarse cells to their free face neighbours.
 
     Fine cells next to an obstacle often sit under a blocked coarse cell; dropping their
     residual would leave the coarse problem blind to the boundary layer. Each blocked cell's
-    value is split over its free face neighbours (times ``weight``), then zeroed.
+    value is split over its free face neighbours (times ``weight``), then zeroed. The loop
+    scatters from the blocked cells (a minority) instead of gathering at every free cell;
+    serial, since neighbouring blocked cells scatter into the same free cell.
     """
     n0, n1, n2 = rc.shape
-    for i in prange(1, n0 - 1):
+    for i in range(1, n0 - 1):
         for j in range(1, n1 - 1):
             for k in range(1, n2 - 1):
-                if mc[i, j, k] == 0:
+                if mc[i, j, k]:
                     continue
-                acc = 0.0
+                v = rc[i, j, k]
+                if v == 0.0:
+                    continue
+                rc[i, j, k] = 0.0
+                nf = _free_neighbours(mc, i, j, k)
+                if nf == 0:
+                    continue
+                share = weight * v / nf
                 for a in range(3):
                     for sg in range(2):
                         step = 1 if sg else -1
                         ni = i + step if a == 0 else i
                         nj = j + step if a == 1 else j
                         nk = k + step if a == 2 else k
-                        if mc[ni, nj, nk] or rc[ni, nj, nk] == 0.0:
-                            continue
-                        acc += rc[ni, nj, nk] / _free_neighbours(mc, ni, nj, nk)
-                rc[i, j, k] += weight * acc
-    for i in prange(1, n0 - 1):
-        for j in range(1, n1 - 1):
-            for k in range(1, n2 - 1):
-                if mc[i, j, k] == 0:
-                    rc[i, j, k] = 0.0
+                        if mc[ni, nj, nk]:
+                            rc[ni, nj, nk] += share
 
 
 @njit(inline="always")
@@ -204,3 +218,8 @@ def _free_neighbours(mc, i, j, k):
     # i, j, k is an interior cell, so its 6 neighbours are inside the padded array
     return (mc[i - 1, j, k] + mc[i + 1, j, k] + mc[i, j - 1, k] + mc[i, j + 1, k]
             + mc[i, j, k - 1] + mc[i, j, k + 1])
+
+
+def extrapolate(x, m, th, parallel: bool) -> None:
+    """:func:`extrapolate_into_blocked` on a level: parallel only on large levels."""
+    (extrapolate_into_blocked if parallel else extrapolate_into_blocked_ser)(x, m, th)

@@ -25,19 +25,39 @@ _SIXTH = 1.0 / 6.0
 
 @njit(inline="always", fastmath=False)
 def _relax_plane(x, m, b, bc, const, dg, dconst, s2, omega, i, color):
+    # Per row: the Gauss-Seidel value of every cell into a row buffer (a contiguous loop, one
+    # variant per rhs/diagonal kind so that each vectorizes), then one contiguous blend that
+    # moves only this colour's free cells (factor omega * m * pattern; 1.0 x omega is exact,
+    # so the updated cells get bitwise the old stride-2 result). Twice the arithmetic of a
+    # stride-2 loop, but SIMD instead of scalar.
     n1 = x.shape[1] - 1
     n2 = x.shape[2] - 1
+    g = np.empty(n2 + 1)
+    pat = np.zeros((2, n2 + 1))
+    for k in range(1, n2):
+        pat[k & 1, k] = 1.0  # pat[p, k] = 1 where k has parity p
+    srhs = s2 * bc
     for j in range(1, n1):
-        k0 = 1 + ((color + i + j + 1) & 1)
-        for k in range(k0, n2, 2):
-            if m[i, j, k]:
-                rhs = bc if const else b[i, j, k]
-                g = (
-                    x[i - 1, j, k] + x[i + 1, j, k] + x[i, j - 1, k] + x[i, j + 1, k]
-                    + x[i, j, k - 1] + x[i, j, k + 1] - s2 * rhs
-                )
-                g = g * _SIXTH if dconst else g / dg[i, j, k]
-                x[i, j, k] += omega * (g - x[i, j, k])
+        cw = pat[(color + i + j) & 1]  # colour cells: padded k = color + i + j (mod 2)
+        if const and dconst:
+            for k in range(1, n2):
+                g[k] = (x[i - 1, j, k] + x[i + 1, j, k] + x[i, j - 1, k] + x[i, j + 1, k]
+                        + x[i, j, k - 1] + x[i, j, k + 1] - srhs) * _SIXTH
+        elif const:
+            for k in range(1, n2):
+                g[k] = (x[i - 1, j, k] + x[i + 1, j, k] + x[i, j - 1, k] + x[i, j + 1, k]
+                        + x[i, j, k - 1] + x[i, j, k + 1] - srhs) * dg[i, j, k]
+        elif dconst:
+            for k in range(1, n2):
+                g[k] = (x[i - 1, j, k] + x[i + 1, j, k] + x[i, j - 1, k] + x[i, j + 1, k]
+                        + x[i, j, k - 1] + x[i, j, k + 1] - s2 * b[i, j, k]) * _SIXTH
+        else:
+            for k in range(1, n2):
+                g[k] = (x[i - 1, j, k] + x[i + 1, j, k] + x[i, j - 1, k] + x[i, j + 1, k]
+                        + x[i, j, k - 1] + x[i, j, k + 1] - s2 * b[i, j, k]) * dg[i, j, k]
+        for k in range(1, n2):
+            v = x[i, j, k]
+            x[i, j, k] = v + (omega * m[i, j, k] * cw[k]) * (g[k] - v)
 
 
 @njit(parallel=True, cache=True, fastmath=False)
@@ -50,7 +70,8 @@ def rb_sweep_par(x, m, b, bc, const, dg, dconst, s2, omega):
         b: Right-hand side array (same shape) unless ``const``.
         bc: Constant right-hand side, used when ``const``.
         const: Whether the right-hand side is the scalar ``bc``.
-        dg: Diagonal coefficients (coarse levels, see ``hierarchy``) unless ``dconst``.
+        dg: *Inverse* diagonal coefficients (coarse levels, see ``hierarchy``) unless
+            ``dconst``: a multiply, not a divide, per cell.
         dconst: Whether the diagonal is the plain 7-point 6 (finest level).
         s2: Squared spacing [m^2].
         omega: Relaxation factor (1 = Gauss-Seidel).
@@ -107,15 +128,6 @@ def _residual_row(x, m, b, bc, const, dg, dconst, inv_s2, i, j, out):
             out[k] = m[i, j, k] * (b[i, j, k] - lap)
 
 
-@njit(inline="always", fastmath={"reassoc", "nsz", "contract"})
-def _sumsq(row):
-    # Reassociation only reorders the residual-norm sum (lets it vectorize); h is unaffected.
-    acc = 0.0
-    for k in range(row.shape[0]):
-        acc += row[k] * row[k]
-    return acc
-
-
 @njit(inline="always", fastmath=False)
 def _restrict_plane(x, m, b, bc, const, dg, dconst, inv_s2, rc, mc, ci):
     # Fused residual + 8-child mean for coarse plane ci: the fine residual is never stored.
@@ -124,7 +136,9 @@ def _restrict_plane(x, m, b, bc, const, dg, dconst, inv_s2, rc, mc, ci):
     nf1 = x.shape[1] - 2
     row = np.zeros(x.shape[2] + 1)
     pair = np.zeros(x.shape[2] + 1)
-    acc = 0.0
+    # Elementwise squares, summed once per plane: a scalar running sum is a serial chain
+    # (and numba-level inlining drops a callee's fastmath flags, so it cannot be reassociated).
+    sq = np.zeros(x.shape[2] + 1)
     for cj in range(1, rc.shape[1] - 1):
         pair[:] = 0.0
         for di in range(2):
@@ -138,9 +152,12 @@ def _restrict_plane(x, m, b, bc, const, dg, dconst, inv_s2, rc, mc, ci):
                 _residual_row(x, m, b, bc, const, dg, dconst, inv_s2, i, j, row)
                 for k in range(1, x.shape[2] - 1):
                     pair[k] += row[k]
-                acc += _sumsq(row)
+                    sq[k] += row[k] * row[k]
         for ck in range(1, rc.shape[2] - 1):
             rc[ci, cj, ck] = 0.125 * (pair[2 * ck - 1] + pair[2 * ck])
+    acc = 0.0
+    for k in range(sq.shape[0]):
+        acc += sq[k]
     return acc
 
 

@@ -1,9 +1,18 @@
-"""Thread count used by the numba Poisson kernels.
+"""Thread count used by the numba Poisson kernels: all cores on an idle machine, else one.
 
-On a shared 2-core machine numba's parallel regions degrade catastrophically under load (every
-``prange`` region waits for its slowest thread: with a load average of ~6, 2 threads made the
-100^3 cold solve 13x *slower* than 1). The solver therefore runs its kernels on one thread by
-default; set ``PSF_POISSON_THREADS`` (or :func:`set_threads`) to use more on a quiet machine.
+numba's OpenMP parallel regions end in a barrier that waits for the slowest thread, so when
+the cores are oversubscribed every region can cost a scheduler time slice. Measured on the
+2-core machine (100^3 cold solve, split-layout multigrid): idle 1 thread 94 ms / 2 threads
+53 ms; next to one busy process 200 / 117 ms (2 still win); next to four busy processes
+292 / 566 ms median (2 lose, with a large spread). The default mode ``"auto"`` therefore reads
+the instantaneous number of runnable tasks from ``/proc/loadavg`` (~20 us) before each solve
+and again before each multigrid cycle (:func:`refresh`), and uses every core only while that
+count (this process included) does not exceed the core count *and* the 1-minute load average
+is at most ``cores - 0.5`` (bursty neighbours idle at that instant still stall later barriers:
+with the count alone, a benchmark next to an intermittent 2-thread job had a median of 328 ms
+against 95 ms on 1 thread). With two other busy tasks on the 2 cores, 2 threads made the cold
+solve 13x slower (1300 ms vs 100 ms on 1 thread).
+``PSF_POISSON_THREADS`` (an int, or ``auto``) or :func:`set_threads` override it.
 """
 
 from __future__ import annotations
@@ -15,22 +24,75 @@ import numba
 
 from psf_gym.errors import InvalidParameterError
 
-_threads = max(1, int(os.environ.get("PSF_POISSON_THREADS", "1") or 1))
+AUTO = "auto"
 
 
-def set_threads(n: int) -> None:
-    """Set the numba thread count of later solves (1 <= n <= numba's NUMBA_NUM_THREADS)."""
-    global _threads
-    if not isinstance(n, int) or not 1 <= n <= numba.config.NUMBA_NUM_THREADS:
+def _parse(value: str) -> int | str:
+    value = (value or AUTO).strip().lower()
+    if value == AUTO:
+        return AUTO
+    try:
+        return max(1, int(value))
+    except ValueError:
+        return AUTO
+
+
+_mode: int | str = _parse(os.environ.get("PSF_POISSON_THREADS", AUTO))
+
+
+def set_threads(n: int | str) -> None:
+    """Set the numba thread count of later solves: an int in [1, NUMBA_NUM_THREADS] or "auto"."""
+    global _mode
+    if n == AUTO:
+        _mode = AUTO
+        return
+    cap = numba.config.NUMBA_NUM_THREADS
+    if not isinstance(n, int) or isinstance(n, bool) or not 1 <= n <= cap:
         raise InvalidParameterError(
-            f"threads must be an int in [1, {numba.config.NUMBA_NUM_THREADS}], got {n!r}"
+            f"threads must be 'auto' or an int in [1, {cap}], "
+            f"got {n!r}"
         )
-    _threads = n
+    _mode = n
+
+
+def thread_mode() -> int | str:
+    """The configured mode: a fixed int or ``"auto"``."""
+    return _mode
+
+
+def _load() -> tuple[float, int]:
+    # /proc/loadavg: "1-min 5-min 15-min runnable/total last-pid" (runnable includes us).
+    try:
+        with open("/proc/loadavg") as fh:
+            f = fh.read().split()
+        return float(f[0]), int(f[3].split("/")[0])
+    except (OSError, ValueError, IndexError):
+        return float("inf"), 1 << 30  # unknown: behave as on a loaded machine
+
 
 
 def get_threads() -> int:
-    """Thread count the kernels use."""
-    return min(_threads, numba.config.NUMBA_NUM_THREADS)
+    """Thread count the kernels use now (``"auto"`` resolved against the current load)."""
+    cap = numba.config.NUMBA_NUM_THREADS
+    if _mode != AUTO:
+        return min(int(_mode), cap)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = min(cores or 1, cap)
+    recent, now = _load()
+    # Both: nothing else runnable right now and the last minute mostly idle (bursty neighbours
+    # that are idle at this instant would still stall the barriers of the next regions).
+    return cores if now <= cores and recent <= cores - 0.5 else 1
+
+
+def refresh() -> None:
+    """Re-resolve ``"auto"`` now (between kernels of a running solve; ~20 us).
+
+    A solve spans dozens of parallel regions; when other work starts mid-solve, dropping to
+    one thread at the next cycle bounds the damage (measured: 2 threads next to two busy
+    tasks ran a 55 ms cold solve in ~1300 ms, 1 thread in ~100 ms).
+    """
+    if _mode == AUTO:
+        numba.set_num_threads(get_threads())
 
 
 @contextmanager

@@ -15,12 +15,16 @@ free set costs one pass over the fine mask plus 1/8 of that per level.
 from __future__ import annotations
 
 import threading
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from psf_gym.poisson import _coarsen as co
 from psf_gym.poisson import _stencil as st
 from psf_gym.poisson import _warm as wk
+
+if TYPE_CHECKING:
+    from psf_gym.poisson.split_level import SplitFine
 
 PARALLEL_MIN_CELLS = 32 * 32 * 32
 """Levels with at least this many cells use the parallel kernels."""
@@ -40,6 +44,7 @@ class Level:
         x: Same-shape float64 iterate (solution on level 0, correction below).
         b: Same-shape float64 right-hand side (unused on level 0 when forcing is constant).
         d: Same-shape float64 diagonal coefficients (coarse levels only; 6 on level 0).
+        dinv: ``1 / d`` (coarse levels only), what the smoother multiplies by.
         th: (6, padded shape) boundary distances [cells] of blocked faces (coarse levels only).
         nfree: Number of free cells after the last :meth:`Hierarchy.build`.
         parallel: Whether this level uses the parallel kernels.
@@ -54,6 +59,7 @@ class Level:
         self.b = np.zeros(padded)
         self.coarse = coarse
         self.d = np.full(padded, 6.0) if coarse else st.dummy_rhs()
+        self.dinv = np.full(padded, 1.0 / 6.0) if coarse else st.dummy_rhs()
         self.th = np.ones((6, *padded)) if coarse else st.dummy_rhs()[None]
         self.nfree = 0
         self.parallel = int(np.prod(shape)) >= PARALLEL_MIN_CELLS
@@ -62,10 +68,11 @@ class Level:
     def s2(self) -> float:
         return self.spacing * self.spacing
 
-    def sweep(self, b, bc: float, const: bool, omega: float) -> None:
-        """One red-black relaxation sweep of ``x`` in place."""
+    def sweep(self, b, bc: float, const: bool, omega: float, sweeps: int = 1) -> None:
+        """``sweeps`` red-black relaxation sweeps of ``x`` in place."""
         fn = st.rb_sweep_par if self.parallel else st.rb_sweep_ser
-        fn(self.x, self.m, b, bc, const, self.d, not self.coarse, self.s2, omega)
+        for _ in range(sweeps):
+            fn(self.x, self.m, b, bc, const, self.dinv, not self.coarse, self.s2, omega)
 
     def restrict_residual(self, b, bc: float, const: bool, coarse: Level) -> float:
         """Write the restricted residual into ``coarse.b``; return the squared residual norm."""
@@ -79,9 +86,36 @@ class Level:
     def add_prolonged(self, coarse: Level) -> None:
         """``x += P coarse.x`` on the free cells (``coarse.x`` is extrapolated into its
         blocked cells first, so it must be re-zeroed before ``coarse`` is relaxed again)."""
-        co.extrapolate_into_blocked(coarse.x, coarse.m, coarse.th)
+        co.extrapolate(coarse.x, coarse.m, coarse.th, coarse.parallel)
         fn = st.prolong_add_par if self.parallel else st.prolong_add_ser
         fn(self.x, self.m, coarse.x)
+
+    # The finest-level interface shared with SplitFine (the natural layout is the baseline).
+    dummy = st.dummy_rhs()
+
+    def correct_smooth_restrict(self, coarse: Level, b, bc: float, const: bool, omega: float,
+                                sweeps: int) -> float:
+        """``add_prolonged(coarse)``, ``sweep(..., sweeps)``, ``restrict_residual(...)``."""
+        self.add_prolonged(coarse)
+        self.sweep(b, bc, const, omega, sweeps)
+        return self.restrict_residual(b, bc, const, coarse)
+
+    def residual_norm2(self, b, bc: float, const: bool) -> float:
+        """Squared 2-norm of the residual over the free cells."""
+        return st.residual_norm2(self.x, self.m, b, bc, const, self.d, not self.coarse,
+                                 1.0 / self.s2)
+
+    def load(self, dst: np.ndarray, src: np.ndarray, lo: float = -np.inf) -> int:
+        """``dst`` (padded) = ``max(src, lo)`` on free cells, 0 elsewhere; returns #non-finite."""
+        return int(wk.load_clamped(dst, src, self.m, lo))
+
+    def store(self, h: np.ndarray) -> None:
+        """Copy the interior of ``x`` into ``h``."""
+        st.store_interior(h, self.x)
+
+    def relax_around(self, b, bc: float, const: bool, idx: np.ndarray, count: int) -> None:
+        """Gauss-Seidel on the 3x3x3 blocks around ``idx[:count]`` (padded indices)."""
+        wk.relax_around(self.x, self.m, b, bc, const, self.s2, idx, count)
 
 
 def _coarse_shape(shape: tuple[int, int, int]) -> tuple[int, int, int]:
@@ -107,6 +141,20 @@ class Hierarchy:
         self.levels: list[Level] = []
         self._last: np.ndarray | None = None
         self._coarse_ok = False
+        self._split: SplitFine | None = None
+        self._split_ok = False
+
+    def split_fine(self) -> SplitFine:
+        """The split-layout twin of level 0 with the mask of the last :meth:`build`."""
+        from psf_gym.poisson.split_level import SplitFine
+
+        if self._split is None:
+            self._split = SplitFine(self.shape)
+        if not self._split_ok:
+            self._split.load_mask(self._last)
+            self._split_ok = True
+        self._split.spacing = self._all[0].spacing
+        return self._split
 
     def build(self, free: np.ndarray, spacing: float) -> int:
         """Load ``free`` (bool (n0, n1, n2)) into level 0 and coarsen it.
@@ -126,6 +174,7 @@ class Hierarchy:
             fine.spacing = spacing
             fine.nfree = int(st.load_mask(fine.m, free))
             self._last = free.copy()
+            self._split_ok = False
         self._coarsen()
         return fine.nfree
 
@@ -140,6 +189,7 @@ class Hierarchy:
                 break
             co.boundary_coefficients(parent.m, parent.th, not parent.coarse, coarse.m, coarse.th,
                                      coarse.d)
+            np.divide(1.0, coarse.d, out=coarse.dinv)
             self.levels.append(coarse)
         self._coarse_ok = True
 
@@ -158,6 +208,7 @@ class Hierarchy:
         self._last[sel] = free[sel]
         self._all[0].nfree = int(np.count_nonzero(free))
         self._coarse_ok = False
+        self._split_ok = False
 
     def invalidate(self) -> None:
         """Forget the cached free set so that the next :meth:`build` rebuilds every level."""

@@ -232,8 +232,7 @@ def _far_field(prob: Problem, hier: Hierarchy, boxes, omega: float) -> None:
     _correction_cycle(hier.levels, 1, omega)
     fine.add_prolonged(coarse)
     dummy = st.dummy_rhs()
-    for _ in range(NU_POST):
-        fine.sweep(dummy, prob.fconst, True, omega)
+    fine.sweep(dummy, prob.fconst, True, omega, NU_POST)
 
 
 def _finish(prob: Problem, fine, lo_clamp: float) -> tuple[np.ndarray, float]:

@@ -8,6 +8,8 @@ residual that the restriction computes anyway is then exactly the residual of th
 iterate, so the stopping test costs no extra pass and the reported residual is that of the
 returned ``h``. A cold solve starts with one full-multigrid (FMG) pass, nested iteration from the
 coarsest level, which lands close to the discretization error in about the cost of one cycle.
+The finest level runs in the red-black split layout (:mod:`.split_level`, contiguous SIMD
+loops, ~1.3-1.8x faster per cycle than the natural layout; same iterates up to rounding).
 """
 
 from __future__ import annotations
@@ -17,11 +19,12 @@ import math
 import numpy as np
 
 from psf_gym.errors import SolverError
-from psf_gym.poisson import _stencil as st
 from psf_gym.poisson._problem import Problem, bad_initial_error
-from psf_gym.poisson._warm import find_changed, relax_around
+from psf_gym.poisson._threads import refresh as refresh_threads
+from psf_gym.poisson._warm import find_changed
 from psf_gym.poisson.hierarchy import Hierarchy, Level, get_hierarchy
 from psf_gym.poisson.sor import box_optimal_omega, check_omega
+from psf_gym.poisson.split_level import SplitFine
 
 DEFAULT_MAX_CYCLES = 60
 DEFAULT_OMEGA = 1.15
@@ -31,6 +34,9 @@ NU_PRE = 1
 """Pre-smoothing sweeps on coarse levels (the finest level has none, see module docstring)."""
 NU_POST = 2
 """Post-smoothing sweeps on every level."""
+SPLIT_FINE = True
+"""Run the finest level in the red-black split layout (:mod:`._split`); False = the natural
+layout of the coarse levels (same iterates up to rounding; kept as the benchmark baseline)."""
 COARSEST_SWEEPS = 24
 """Box-optimal SOR sweeps on a coarsest level of <= 64 cells (error reduction > 1e-6)."""
 
@@ -51,21 +57,24 @@ def _correction_cycle(levels: list[Level], l: int, omega: float) -> None:
         _coarsest_solve(lev)
         return
     lev.x.fill(0.0)
-    for _ in range(NU_PRE):
-        lev.sweep(lev.b, 0.0, False, omega)
+    lev.sweep(lev.b, 0.0, False, omega, NU_PRE)
     lev.restrict_residual(lev.b, 0.0, False, levels[l + 1])
     _correction_cycle(levels, l + 1, omega)
     lev.add_prolonged(levels[l + 1])
-    for _ in range(NU_POST):
-        lev.sweep(lev.b, 0.0, False, omega)
+    lev.sweep(lev.b, 0.0, False, omega, NU_POST)
 
 
-def _full_multigrid(levels: list[Level], b0, bc: float, const: bool, omega: float) -> None:
-    """Nested iteration: restrict f to every level, solve coarsest, interpolate + cycle up."""
+def _full_multigrid(levels: list, b0, bc: float, const: bool, omega: float) -> float | None:
+    """Nested iteration: restrict f to every level, solve coarsest, interpolate + cycle up.
+
+    Returns:
+        The squared fine residual norm of the result (its restriction is left in
+        ``levels[1].b``), or None for a single level (x = 0 then).
+    """
     fine = levels[0]
     fine.x.fill(0.0)
     if len(levels) == 1:
-        return
+        return None
     # f is restricted as the residual of x = 0 (the same fused kernel).
     fine.restrict_residual(b0, bc, const, levels[1])
     for l in range(1, len(levels) - 1):
@@ -77,25 +86,21 @@ def _full_multigrid(levels: list[Level], b0, bc: float, const: bool, omega: floa
         # Keep this level's rhs: the cycle below overwrites coarser rhs only.
         lev.x.fill(0.0)
         lev.add_prolonged(levels[l + 1])
-        for _ in range(NU_POST):
-            lev.sweep(lev.b, 0.0, False, omega)
+        lev.sweep(lev.b, 0.0, False, omega, NU_POST)
         lev.restrict_residual(lev.b, 0.0, False, levels[l + 1])
         _correction_cycle(levels, l + 1, omega)
         lev.add_prolonged(levels[l + 1])
-        for _ in range(NU_POST):
-            lev.sweep(lev.b, 0.0, False, omega)
-    fine.add_prolonged(levels[1])
-    for _ in range(NU_POST):
-        fine.sweep(b0, bc, const, omega)
+        lev.sweep(lev.b, 0.0, False, omega, NU_POST)
+    return fine.correct_smooth_restrict(levels[1], b0, bc, const, omega, NU_POST)
 
 
-def _relax_changed(prob: Problem, fine: Level, b0, bc: float, const: bool) -> None:
+def _relax_changed(prob: Problem, nat: Level, fine, b0, bc: float, const: bool) -> None:
     # Only worth it for a few changed cells: a generic initial (say zeros) changes them all.
     cap = max(64, int(np.prod(prob.shape)) // 50)
     idx = np.empty((cap, 3), dtype=np.int64)
-    count = int(find_changed(prob.initial, fine.m, idx))
+    count = int(find_changed(prob.initial, nat.m, idx))
     if 0 < count <= cap:
-        relax_around(fine.x, fine.m, b0, bc, const, fine.s2, idx, count)
+        fine.relax_around(b0, bc, const, idx, count)
 
 
 def solve_multigrid(
@@ -131,48 +136,58 @@ def solve_multigrid(
                 return out.h, out.residual, out.iterations, True
             loaded, iterations = True, min(out.iterations, max_iter)
     hier.build(prob.free, prob.spacing)
-    levels = hier.levels
-    fine = levels[0]
+    nat = hier.levels[0]
+    fine: SplitFine | Level = hier.split_fine() if SPLIT_FINE else nat
+    levels = [fine, *hier.levels[1:]]
     const = prob.forcing is None
     if const:
-        b0, bc = st.dummy_rhs(), prob.fconst
+        b0, bc = fine.dummy, prob.fconst
     else:
         b0, bc = fine.b, 0.0
-        st.load_padded(fine.b, prob.forcing, fine.m)
+        fine.load(fine.b, prob.forcing)
     h = np.empty(prob.shape)
     if prob.initial is not None:
-        if not loaded:
-            bad = st.load_padded(fine.x, prob.initial, fine.m)
+        if loaded:
+            if fine is not nat:
+                # The windowed update left its iterate in the natural-layout level 0.
+                fine.load(fine.x, nat.x[1:-1, 1:-1, 1:-1])
+        else:
+            bad = fine.load(fine.x, prob.initial)
             if bad:
                 raise bad_initial_error(bad)
         # Also after a failed windowed update: ``initial`` may come from another mask than the
         # cached one, and its zero pattern shows where.
-        _relax_changed(prob, fine, b0, bc, const)
+        _relax_changed(prob, nat, fine, b0, bc, const)
     if prob.fnorm == 0.0:
         # f = 0 on the free set: the unique solution is h = 0.
         h.fill(0.0)
         return h, 0.0, 0, True
+    r2 = None
     if prob.initial is None and max_iter > 0:
-        _full_multigrid(levels, b0, bc, const, omega)
+        r2 = _full_multigrid(levels, b0, bc, const, omega)
         iterations = 1
     elif prob.initial is None:
         fine.x.fill(0.0)
-    inv_s2 = 1.0 / fine.s2
     while True:
-        if len(levels) > 1:
-            r2 = fine.restrict_residual(b0, bc, const, levels[1])
-        else:
-            r2 = st.residual_norm2(fine.x, fine.m, b0, bc, const, fine.d, True, inv_s2)
+        if r2 is None:
+            if len(levels) > 1:
+                r2 = fine.restrict_residual(b0, bc, const, levels[1])
+            else:
+                r2 = fine.residual_norm2(b0, bc, const)
         rel = math.sqrt(r2) / prob.fnorm
         if rel <= prob.tol or iterations >= max_iter or not math.isfinite(rel):
             break
+        refresh_threads()
         if len(levels) > 1:
+            # The fine share of the cycle (prolongation, post-smoothing and the restriction of
+            # the new residual, which is also the next stopping test) is one fused pass.
             _correction_cycle(levels, 1, omega)
-            fine.add_prolonged(levels[1])
-        for _ in range(NU_POST):
-            fine.sweep(b0, bc, const, omega)
+            r2 = fine.correct_smooth_restrict(levels[1], b0, bc, const, omega, NU_POST)
+        else:
+            fine.sweep(b0, bc, const, omega, NU_POST)
+            r2 = None
         iterations += 1
     if not math.isfinite(rel):
         raise SolverError(f"multigrid diverged (omega={omega}); use omega in (0, 2)")
-    st.store_interior(h, fine.x)
+    fine.store(h)
     return h, rel, iterations, rel <= prob.tol

@@ -24,6 +24,7 @@ import numpy as np
 from psf_gym.errors import InvalidInputError, InvalidParameterError, UnknownOptionError
 from psf_gym.filter import SafetyFilter
 from psf_gym.grid import VoxelGrid
+from psf_gym.interior import INTERIOR_LAYERS
 from psf_gym.pipeline import PSFPipeline
 
 OCCUPANCY_SOURCES = ("geometry", "depth")
@@ -123,8 +124,11 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         self.obstacle_speed = speed
         # Obstacles may move by speed·dt before the next rebuild: add it to the clearance.
         self.motion_allowance = speed * self.dt
+        # Moving obstacles can push samples into the buffer: grade the interior so that
+        # ∇h there points back out (see psf_gym.interior).
         self.pipeline = PSFPipeline(
-            self.grid, self.samples.coverage_radius, border=border, method=poisson_method
+            self.grid, self.samples.coverage_radius, border=border, method=poisson_method,
+            interior_layers=INTERIOR_LAYERS if self.moving else 0,
         )
         self.v_max = np.minimum(
             np.asarray(base.max_joint_velocity, dtype=np.float64), np.asarray(self.robot.v_max)

@@ -24,8 +24,9 @@ DYNAMIC_ADVERSARIES = ("adversarial:still", "adversarial:ee_into_obstacle")
 SEEDS = (0, 1, 2)
 
 
-# The dynamic scene rebuilds the PSF every step: CI runs it on a 4 cm grid (the guarantee
-# holds at any resolution, the margin scales with it); benchmarks/safety_suite.py uses 2 cm.
+# The dynamic scene rebuilds the PSF every step, so most of its CI episodes run on a 4 cm
+# grid; test_dynamic_scene_at_the_default_resolution covers the wrapper's 2 cm default, where
+# the discretization margin is half as wide (the case that needs psf_gym.interior).
 RESOLUTION = {CLUTTER: 0.02, DYNAMIC: 0.04}
 
 
@@ -73,3 +74,12 @@ def test_goal_reaching_is_not_over_conservative():
     assert not any(e.collided for e in eps)
     rate = sum(e.success for e in eps) / len(eps)
     assert rate >= 0.9, f"goal reached in only {rate:.0%} of episodes with the filter on"
+
+
+def test_dynamic_scene_at_the_default_resolution():
+    # seed 0 of both adversaries pushed a sample deep into the buffer before the interior of
+    # the buffered obstacles was graded; the arm then had no direction to escape along
+    eps = [run_episode(DYNAMIC, c, filter_on=True, seed=0, max_steps=200)
+           for c in DYNAMIC_ADVERSARIES]
+    bad = [e for e in eps if e.collided]
+    assert not bad, f"collisions with the filter on: {[e.as_dict() for e in bad]}"

@@ -1,0 +1,235 @@
+"""Finest multigrid level in a red-black split layout: every kernel is a contiguous SIMD loop.
+
+In the natural layout a red-black sweep touches every other cell of a row (stride 2), which
+does not vectorize: the old kernel ran at ~4 ns/cell, compute-bound. Here each grid row is split
+by the parity of its unpadded index ``k``:
+
+* ``E[i, j, q]`` holds ``k = 2q`` (q = 0 .. h-1, h = ceil(n2 / 2)); ``E[i, j, h]`` is a ghost;
+* ``O[i, j, p]`` holds ``k = 2p - 1`` (p = 1 .. floor(n2 / 2)); ``O[i, j, 0]`` (k = -1) and, for
+  odd n2, ``O[i, j, h]`` (k = n2) are ghosts.
+
+Both are stacked in one ``(2, n0 + 2, n1 + 2, h + 1)`` array (i, j padded as in ``_stencil``).
+The i/j neighbours of ``E[i, j, q]`` are ``E[i +- 1, j, q]``, ``E[i, j +- 1, q]`` (same array,
+same q) and its k neighbours are ``O[i, j, q]`` and ``O[i, j, q + 1]``; symmetrically ``O[i, j, p]``
+sees ``E[i, j, p - 1]`` and ``E[i, j, p]``. One colour of a row is exactly one of its two halves,
+so a half sweep relaxes one contiguous half-row per row (in place, no read-after-write
+hazard), the residual/restriction pairs ``E[q]`` with ``O[q + 1]`` (the two k-children of coarse
+cell q) and the prolongation writes whole half-rows. The arithmetic per cell is the same as in
+``_stencil`` (same colour order, same formulas), only the loops differ.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+_SIXTH = 1.0 / 6.0
+
+
+def split_shape(shape: tuple[int, int, int]) -> tuple[int, int, int, int]:
+    """Storage shape ``(2, n0 + 2, n1 + 2, h + 1)`` of a split array for interior ``shape``."""
+    n0, n1, n2 = shape
+    return (2, n0 + 2, n1 + 2, (n2 + 1) // 2 + 1)
+
+
+@njit(inline="always", fastmath=False)
+def _relax_row(x, m, b, bc, const, s2, omega, i, j, par):
+    # par = 0: relax the E half of row (i, j); par = 1: the O half (see module docstring).
+    # Separate loops for constant / array right-hand sides: a select in the loop blocks SIMD.
+    src = 1 - par
+    lo = par
+    hi = x.shape[3] - 1 + par
+    if const:
+        srhs = s2 * bc
+        for q in range(lo, hi):
+            g = (x[par, i - 1, j, q] + x[par, i + 1, j, q] + x[par, i, j - 1, q]
+                 + x[par, i, j + 1, q] + x[src, i, j, q - par] + x[src, i, j, q + 1 - par]
+                 - srhs) * _SIXTH
+            v = x[par, i, j, q]
+            x[par, i, j, q] = v + (omega * m[par, i, j, q]) * (g - v)
+    else:
+        for q in range(lo, hi):
+            g = (x[par, i - 1, j, q] + x[par, i + 1, j, q] + x[par, i, j - 1, q]
+                 + x[par, i, j + 1, q] + x[src, i, j, q - par] + x[src, i, j, q + 1 - par]
+                 - s2 * b[par, i, j, q]) * _SIXTH
+            v = x[par, i, j, q]
+            x[par, i, j, q] = v + (omega * m[par, i, j, q]) * (g - v)
+
+
+@njit(inline="always", fastmath=False)
+def _relax_plane(x, m, b, bc, const, s2, omega, i, color):
+    # Colour c relaxes padded k = c + i + j (mod 2); E holds odd padded k, O even ones.
+    for j in range(1, x.shape[2] - 1):
+        par = 1 - ((color + i + j) & 1)
+        _relax_row(x, m, b, bc, const, s2, omega, i, j, par)
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def sweep_par(x, m, b, bc, const, s2, omega):
+    """One red-black SOR sweep in place (red, then black), planes in parallel.
+
+    Args:
+        x: (2, n0+2, n1+2, h+1) float64 split iterate.
+        m: Same-shape uint8 mask (1 = free, 0 = blocked or ghost).
+        b: Split right-hand side unless ``const`` (then a dummy).
+        bc: Constant right-hand side used when ``const``.
+        const: Whether the right-hand side is ``bc``.
+        s2: Squared spacing [m^2].
+        omega: Relaxation factor in (0, 2).
+    """
+    n0 = x.shape[1] - 2
+    for color in range(2):
+        for i in prange(1, n0 + 1):
+            _relax_plane(x, m, b, bc, const, s2, omega, i, color)
+
+
+@njit(cache=True, fastmath=False)
+def sweep_ser(x, m, b, bc, const, s2, omega, sweeps):
+    """``sweeps`` serial sweeps of :func:`sweep_par`, fused into one pass through memory.
+
+    Wavefront order: half sweep h (0 = red of sweep 1, 1 = black of sweep 1, ...) relaxes
+    plane ``i - h`` when the front is at ``i``. Plane ``i - h`` then only reads planes the
+    previous half sweep has finished, so this is exactly ``sweeps`` sequential sweeps while the
+    working set (2 * sweeps + 1 planes) stays in L2: the sweeps are memory-bound, so fusing
+    two costs about as much as one.
+    """
+    n0 = x.shape[1] - 2
+    halves = 2 * sweeps
+    for i in range(1, n0 + halves):
+        for hs in range(halves):
+            ip = i - hs
+            if 1 <= ip <= n0:
+                _relax_plane(x, m, b, bc, const, s2, omega, ip, hs & 1)
+
+
+@njit(inline="always", fastmath=False)
+def _accumulate_rows(x, m, b, bc, const, inv_s2, i, j, pair, sq):
+    # pair[q] += residual of E[q] + residual of O[q + 1] (the k-children of coarse unpadded
+    # cell q); sq[q] += their squares. Elementwise accumulators keep the loop vectorizable
+    # without reassociating any sum. Blocked and ghost cells contribute 0. The constant and
+    # array right-hand sides are separate loops: a select inside one loop blocks SIMD.
+    if const:
+        for q in range(x.shape[3] - 1):
+            p = q + 1
+            lap_e = (x[0, i - 1, j, q] + x[0, i + 1, j, q] + x[0, i, j - 1, q]
+                     + x[0, i, j + 1, q] + x[1, i, j, q] + x[1, i, j, p]
+                     - 6.0 * x[0, i, j, q]) * inv_s2
+            lap_o = (x[1, i - 1, j, p] + x[1, i + 1, j, p] + x[1, i, j - 1, p]
+                     + x[1, i, j + 1, p] + x[0, i, j, q] + x[0, i, j, p]
+                     - 6.0 * x[1, i, j, p]) * inv_s2
+            re = m[0, i, j, q] * (bc - lap_e)
+            ro = m[1, i, j, p] * (bc - lap_o)
+            pair[q] += re + ro
+            sq[q] += re * re + ro * ro
+    else:
+        for q in range(x.shape[3] - 1):
+            p = q + 1
+            lap_e = (x[0, i - 1, j, q] + x[0, i + 1, j, q] + x[0, i, j - 1, q]
+                     + x[0, i, j + 1, q] + x[1, i, j, q] + x[1, i, j, p]
+                     - 6.0 * x[0, i, j, q]) * inv_s2
+            lap_o = (x[1, i - 1, j, p] + x[1, i + 1, j, p] + x[1, i, j - 1, p]
+                     + x[1, i, j + 1, p] + x[0, i, j, q] + x[0, i, j, p]
+                     - 6.0 * x[1, i, j, p]) * inv_s2
+            re = m[0, i, j, q] * (b[0, i, j, q] - lap_e)
+            ro = m[1, i, j, p] * (b[1, i, j, p] - lap_o)
+            pair[q] += re + ro
+            sq[q] += re * re + ro * ro
+
+
+@njit(inline="always", fastmath=False)
+def _restrict_plane(x, m, b, bc, const, inv_s2, rc, ci):
+    nf0 = x.shape[1] - 2
+    nf1 = x.shape[2] - 2
+    nh = x.shape[3] - 1
+    pair = np.empty(nh)
+    sq = np.zeros(nh)
+    for cj in range(1, rc.shape[1] - 1):
+        pair[:] = 0.0
+        for di in range(2):
+            i = 2 * ci - 1 + di
+            if i > nf0:
+                continue
+            for dj in range(2):
+                j = 2 * cj - 1 + dj
+                if j > nf1:
+                    continue
+                _accumulate_rows(x, m, b, bc, const, inv_s2, i, j, pair, sq)
+        for q in range(nh):
+            rc[ci, cj, q + 1] = 0.125 * pair[q]
+    acc = 0.0
+    for q in range(nh):
+        acc += sq[q]
+    return acc
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def residual_restrict_par(x, m, b, bc, const, inv_s2, rc):
+    """Fused residual ``b - A x`` + 8-child mean into the coarse (natural layout) ``rc``.
+
+    Returns:
+        Squared 2-norm of the fine residual over the free cells.
+    """
+    acc = 0.0
+    for ci in prange(1, rc.shape[0] - 1):
+        acc += _restrict_plane(x, m, b, bc, const, inv_s2, rc, ci)
+    return acc
+
+
+@njit(cache=True, fastmath=False)
+def residual_restrict_ser(x, m, b, bc, const, inv_s2, rc):
+    """Serial twin of :func:`residual_restrict_par`."""
+    acc = 0.0
+    for ci in range(1, rc.shape[0] - 1):
+        acc += _restrict_plane(x, m, b, bc, const, inv_s2, rc, ci)
+    return acc
+
+
+@njit(cache=True, fastmath=False)
+def residual_norm2(x, m, b, bc, const, inv_s2):
+    """Squared 2-norm of ``b - A x`` over the free cells (single-level grids: tiny, serial)."""
+    nh = x.shape[3] - 1
+    acc = 0.0
+    for i in range(1, x.shape[1] - 1):
+        pair = np.empty(nh)
+        sq = np.zeros(nh)
+        for j in range(1, x.shape[2] - 1):
+            _accumulate_rows(x, m, b, bc, const, inv_s2, i, j, pair, sq)
+        for q in range(nh):
+            acc += sq[q]
+    return acc
+
+
+@njit(inline="always", fastmath=False)
+def _prolong_plane(x, m, ec, i):
+    # Cell-centred trilinear weights 3/4, 1/4 per axis, as in ``_stencil``: E[q] (k = 2q) is the
+    # lower child of coarse padded q + 1 (far parent q); O[p] (k = 2p - 1) the upper child of p.
+    ci = (i + 1) // 2
+    ni = ci - 1 if (i & 1) else ci + 1
+    nc2 = ec.shape[2]
+    nh = x.shape[3] - 1
+    row = np.empty(nc2)
+    for j in range(1, x.shape[2] - 1):
+        cj = (j + 1) // 2
+        nj = cj - 1 if (j & 1) else cj + 1
+        for q in range(nc2):
+            row[q] = 0.75 * (0.75 * ec[ci, cj, q] + 0.25 * ec[ci, nj, q]) + 0.25 * (
+                0.75 * ec[ni, cj, q] + 0.25 * ec[ni, nj, q]
+            )
+        for q in range(nh):
+            x[0, i, j, q] += m[0, i, j, q] * (0.75 * row[q + 1] + 0.25 * row[q])
+        for p in range(1, nh + 1):
+            x[1, i, j, p] += m[1, i, j, p] * (0.75 * row[p] + 0.25 * row[p + 1])
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def prolong_add_par(x, m, ec):
+    """``x += P ec`` on free fine cells (trilinear, cell-centred; ``ec`` natural layout)."""
+    for i in prange(1, x.shape[1] - 1):
+        _prolong_plane(x, m, ec, i)
+
+
+@njit(cache=True, fastmath=False)
+def prolong_add_ser(x, m, ec):
+    """Serial twin of :func:`prolong_add_par`."""
+    for i in range(1, x.shape[1] - 1):
+        _prolong_plane(x, m, ec, i)

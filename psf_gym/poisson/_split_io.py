@@ -1,0 +1,101 @@
+"""Moving data in and out of the red-black split layout of :mod:`._split`, and the local
+Gauss-Seidel pass of a warm start in that layout (:func:`relax_around`)."""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def load(dst, src, m, lo):
+    """``dst = max(src, lo)`` on free cells, 0 elsewhere (``src`` (n0, n1, n2), any layout).
+
+    Returns:
+        Number of non-finite entries of ``src`` anywhere (as ``_warm.load_clamped``: an
+        ``initial`` with NaN is rejected even where it would be ignored); stored as 0.
+    """
+    n2 = src.shape[2]
+    nh = dst.shape[3] - 1
+    bad = 0
+    for i in prange(src.shape[0]):
+        for j in range(src.shape[1]):
+            for q in range(nh):
+                for par in range(2):
+                    k = 2 * q + par  # E[q] <- k = 2q, O[q + 1] <- k = 2q + 1
+                    p = q + par
+                    v = 0.0
+                    if k < n2:
+                        v = src[i, j, k]
+                        if not np.isfinite(v):
+                            bad += 1
+                            v = 0.0
+                        v = v if v > lo else lo
+                        if not m[par, i + 1, j + 1, p]:
+                            v = 0.0
+                    dst[par, i + 1, j + 1, p] = v
+    return bad
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def store(dst, x):
+    """``dst (n0, n1, n2) = x`` back in the natural layout."""
+    n2 = dst.shape[2]
+    nh = x.shape[3] - 1
+    for i in prange(dst.shape[0]):
+        for j in range(dst.shape[1]):
+            for q in range(nh):
+                dst[i, j, 2 * q] = x[0, i + 1, j + 1, q]
+                if 2 * q + 1 < n2:
+                    dst[i, j, 2 * q + 1] = x[1, i + 1, j + 1, q + 1]
+
+
+@njit(cache=True, fastmath=False)
+def load_mask(dst, free):
+    """Split uint8 mask (1 free / 0) of the bool ``free`` (n0, n1, n2); returns #free."""
+    n2 = free.shape[2]
+    nh = dst.shape[3] - 1
+    count = 0
+    for i in range(free.shape[0]):
+        for j in range(free.shape[1]):
+            for q in range(nh):
+                for par in range(2):
+                    k = 2 * q + par
+                    f = k < n2 and free[i, j, k]
+                    dst[par, i + 1, j + 1, q + par] = 1 if f else 0
+                    count += 1 if f else 0
+    return count
+
+
+@njit(inline="always")
+def _pos(kp):
+    # padded natural k -> (half, index): k = kp - 1 = 2q -> (0, q); k = 2p - 1 -> (1, p)
+    k = kp - 1
+    par = k & 1
+    return par, (k + par) >> 1
+
+
+@njit(cache=True, fastmath=False)
+def relax_around(x, m, b, bc, const, s2, idx, count):
+    """One Gauss-Seidel pass over the free cells of the 3x3x3 block around each changed cell.
+
+    The split twin of ``_warm.relax_around``; ``idx`` (cap, 3) holds natural padded indices.
+    """
+    n0 = x.shape[1] - 2
+    n1 = x.shape[2] - 2
+    n2 = 2 * (x.shape[3] - 1)  # upper bound; ghosts have m = 0
+    for c in range(count):
+        i0, j0, k0 = idx[c, 0], idx[c, 1], idx[c, 2]
+        for i in range(max(1, i0 - 1), min(n0, i0 + 1) + 1):
+            for j in range(max(1, j0 - 1), min(n1, j0 + 1) + 1):
+                for kp in range(max(1, k0 - 1), min(n2, k0 + 1) + 1):
+                    par, q = _pos(kp)
+                    if not m[par, i, j, q]:
+                        continue
+                    pl, ql = _pos(kp - 1)
+                    pr, qr = _pos(kp + 1)
+                    rhs = bc if const else b[par, i, j, q]
+                    x[par, i, j, q] = (
+                        x[par, i - 1, j, q] + x[par, i + 1, j, q] + x[par, i, j - 1, q]
+                        + x[par, i, j + 1, q] + x[pl, i, j, ql] + x[pr, i, j, qr] - s2 * rhs
+                    ) / 6.0

@@ -1,0 +1,75 @@
+"""Negative interior extension of the PSF: sign, layering, slope and the discrete guarantee."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from psf_gym.errors import InvalidParameterError
+from psf_gym.field import SafetyFunction
+from psf_gym.geometry import Sphere
+from psf_gym.grid import VoxelGrid
+from psf_gym.interior import INTERIOR_LAYERS, extend_interior
+from psf_gym.pipeline import PSFPipeline
+from psf_gym.poisson import solve
+
+
+def test_layers_grade_the_occupied_cells_and_keep_the_free_ones():
+    free = np.ones((12, 1, 1), dtype=bool)
+    free[6:] = False  # occupied cells 6..11: layers 1..6
+    h = np.where(free, 0.02, 0.0)
+    out = extend_interior(h, free, layers=3)
+    np.testing.assert_array_equal(out[:6], h[:6])
+    np.testing.assert_allclose(out[6:, 0, 0], -0.02 * np.array([1, 2, 3, 3, 3, 3]))
+
+
+def test_no_occupied_cells_is_the_identity():
+    h = np.random.default_rng(0).uniform(0, 1, (4, 5, 6))
+    np.testing.assert_array_equal(extend_interior(h, np.ones(h.shape, bool)), h)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000))
+def test_positive_value_still_needs_a_free_cell_in_the_footprint(seed):
+    rng = np.random.default_rng(seed)
+    n = 14
+    grid = VoxelGrid((0, 0, 0), (0.28,) * 3, (n, n, n))
+    free = rng.uniform(size=(n, n, n)) > 0.35
+    h = solve(free, grid.spacing).h
+    psf = SafetyFunction(grid, extend_interior(h, free))
+    assert np.all(psf.h[~free] <= 0.0)
+    pts = rng.uniform(0.0, 0.28, (400, 3))
+    val, _ = psf.evaluate(pts)
+    u = (pts - grid.lower) / grid.spacing - 0.5
+    m = np.floor(u + 0.5).astype(int)  # the quadratic B-spline footprint: m-1..m+1 per axis
+    for p, v, c in zip(pts, val, m, strict=True):
+        if v > 0.0:
+            lo, hi = np.maximum(c - 1, 0), np.minimum(c + 2, n)
+            assert free[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]].any(), p
+
+
+def test_gradient_inside_a_buffered_obstacle_points_out():
+    grid = VoxelGrid((-1, -1, 0), (1, 1, 2), (50, 50, 50))
+    centre = np.array([0.0, 0.0, 1.0])
+    flat = PSFPipeline(grid, 0.1)
+    graded = PSFPipeline(grid, 0.1, interior_layers=INTERIOR_LAYERS)
+    for pipe in (flat, graded):
+        pipe.build_from_shapes([Sphere(centre, 0.2)])
+    # 0.26 m from the centre: inside the 0.2 + 0.1 + margin buffer, outside the sphere
+    y = centre + np.array([[0.26, 0.0, 0.0], [0.0, -0.26, 0.0], [0.0, 0.0, 0.26]])
+    v0, g0 = flat.psf.evaluate(y)
+    v1, g1 = graded.psf.evaluate(y)
+    assert np.all(v0 == 0.0) and np.all(g0 == 0.0)
+    assert np.all(v1 < 0.0)
+    outward = (y - centre) / 0.26
+    assert np.all(np.einsum("ij,ij->i", g1, outward) > 0.5 * np.linalg.norm(g1, axis=1))
+
+
+def test_pipeline_rejects_bad_layer_counts():
+    grid = VoxelGrid((0, 0, 0), (1, 1, 1), (10, 10, 10))
+    with pytest.raises(InvalidParameterError, match="interior_layers"):
+        PSFPipeline(grid, 0.1, interior_layers=-1)
+    with pytest.raises(InvalidParameterError, match="interior_layers"):
+        PSFPipeline(grid, 0.1, interior_layers=2.5)

@@ -6,7 +6,7 @@ closing in faster than any certified escape, or a start inside the buffer) gives
 no direction to recover along, and the CBF row ḣ ≥ −α·h degenerates to 0 ≥ 0.
 
 :func:`extend_interior` replaces the occupied cells' zeros by ``−k·g`` for the k-th layer of
-occupied cells (6-connected distance to the free set, capped at ``layers``), g the median
+occupied cells (6-connected distance to the free set, capped at ``layers``), g the mean
 value of the first free layer: an odd, roughly slope-matched continuation of h across the
 boundary. Every occupied coefficient stays ≤ 0, so the discrete guarantee is untouched —
 the quadratic B-spline weights are nonnegative, hence h(y) > 0 still needs a positive, i.e.
@@ -27,39 +27,50 @@ import numpy as np
 
 #: Occupied layers [cells] that get a negative value; deeper cells keep the last one.
 INTERIOR_LAYERS = 8
-_FAR = 127
 
 
 @nb.njit(cache=True)
 def _layers(free, layers, label):
-    """6-connected layer index of each occupied cell (1..layers, or _FAR beyond); 0 if free."""
+    """6-connected (city-block) distance of each occupied cell to the free set, capped at
+    ``layers + 1``; 0 on free cells. Two raster sweeps give it exactly (the L1 metric is
+    separable into the forward and backward half-neighbourhoods)."""
     nx, ny, nz = free.shape
+    cap = layers + 1
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
-                label[i, j, k] = 0 if free[i, j, k] else _FAR
-    for layer in range(1, layers + 1):
-        for i in range(nx):
-            for j in range(ny):
-                for k in range(nz):
-                    if label[i, j, k] != _FAR:
-                        continue
-                    prev = layer - 1
-                    if ((i > 0 and label[i - 1, j, k] == prev)
-                            or (i < nx - 1 and label[i + 1, j, k] == prev)
-                            or (j > 0 and label[i, j - 1, k] == prev)
-                            or (j < ny - 1 and label[i, j + 1, k] == prev)
-                            or (k > 0 and label[i, j, k - 1] == prev)
-                            or (k < nz - 1 and label[i, j, k + 1] == prev)):
-                        label[i, j, k] = layer
+                if free[i, j, k]:
+                    label[i, j, k] = 0
+                    continue
+                d = cap
+                if i > 0:
+                    d = min(d, label[i - 1, j, k] + 1)
+                if j > 0:
+                    d = min(d, label[i, j - 1, k] + 1)
+                if k > 0:
+                    d = min(d, label[i, j, k - 1] + 1)
+                label[i, j, k] = d
+    for i in range(nx - 1, -1, -1):
+        for j in range(ny - 1, -1, -1):
+            for k in range(nz - 1, -1, -1):
+                d = label[i, j, k]
+                if d == 0:
+                    continue
+                if i < nx - 1:
+                    d = min(d, label[i + 1, j, k] + 1)
+                if j < ny - 1:
+                    d = min(d, label[i, j + 1, k] + 1)
+                if k < nz - 1:
+                    d = min(d, label[i, j, k + 1] + 1)
+                label[i, j, k] = d
 
 
 @nb.njit(cache=True)
-def _first_free_values(h, label):
-    """Values of the free cells with an occupied 6-neighbour (the first free layer)."""
+def _first_free_mean(h, label):
+    """Mean value of the free cells with an occupied 6-neighbour (the first free layer)."""
     nx, ny, nz = h.shape
-    out = np.empty(nx * ny * nz)
-    n = 0
+    total = 0.0
+    count = 0
     for i in range(nx):
         for j in range(ny):
             for k in range(nz):
@@ -70,9 +81,9 @@ def _first_free_values(h, label):
                         or (j < ny - 1 and label[i, j + 1, k] == 1)
                         or (k > 0 and label[i, j, k - 1] == 1)
                         or (k < nz - 1 and label[i, j, k + 1] == 1)):
-                    out[n] = h[i, j, k]
-                    n += 1
-    return out[:n]
+                    total += h[i, j, k]
+                    count += 1
+    return total / count if count else 0.0
 
 
 @nb.njit(cache=True)
@@ -102,10 +113,9 @@ def extend_interior(h: np.ndarray, free: np.ndarray, layers: int = INTERIOR_LAYE
     """
     h = np.ascontiguousarray(h, dtype=np.float64)
     free = np.ascontiguousarray(free, dtype=np.bool_)
-    label = np.empty(h.shape, dtype=np.int8)
+    label = np.empty(h.shape, dtype=np.int16)
     _layers(free, int(layers), label)
-    first = _first_free_values(h, label)
-    slope = float(np.median(first)) if first.size else 0.0
+    slope = float(_first_free_mean(h, label))
     out = np.empty_like(h)
     _fill(h, label, max(slope, 0.0), int(layers), out)
     return out

@@ -337,21 +337,21 @@ def test_evaluate_controller_end_to_end(tmp_path):
 
 @needs_envs
 def test_end_effector_action_space_trains_and_evaluates_from_its_config(tmp_path):
-    from psf_gym.agents.evaluate import action_space_of
+    from psf_gym.agents.evaluate import action_space_of, control_dt_of
     from psf_gym.agents.train import train
 
     cfg = C.TrainConfig(
         env=ENV, algo="sac", filter="on", timesteps=80, n_envs=1, vec_env="dummy",
         net_arch=(16,), buffer_size=200, learning_starts=40, batch_size=20,
         checkpoint_freq=80, max_episode_steps=40, progress_bar=False, out=str(tmp_path),
-        action_space="ee",
+        action_space="ee", control_dt=0.02,
     )
     res = train(cfg)
     assert json.loads(res.config_path.read_text())["config"]["action_space"] == "ee"
     ev = C.EvaluateConfig(model=str(res.model_path), env=ENV, episodes=1, filter="on",
                           max_episode_steps=10, out=str(tmp_path / "eval"), quiet=True,
                           plots=False)
-    assert action_space_of(ev) == "ee"
+    assert action_space_of(ev) == "ee" and control_dt_of(ev) == 0.02
     evaluate(ev)
     data = json.loads((tmp_path / "eval" / "results.json").read_text())
     assert data["summary"]["on"]["steps"] == 10

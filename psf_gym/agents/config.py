@@ -90,6 +90,9 @@ class TrainConfig:
         "joint", "policy action: joint velocity, or end-effector velocity (ee; the filter "
         "still filters joint velocities)", ACTION_SPACES,
     )
+    control_dt: float | None = _opt(
+        None, "control period of the env [s] (default: the env's, 0.01 for the FR3 envs)"
+    )
     torch_threads: int = _opt(1, "torch intra-op threads (1 is fastest for small nets)")
     device: str = _opt("cpu", "torch device")
     progress_bar: bool = _opt(True, "show a tqdm/rich progress bar")
@@ -105,7 +108,7 @@ class TrainConfig:
             batch_size=self.batch_size, buffer_size=self.buffer_size, gamma=self.gamma,
             n_steps=self.n_steps, checkpoint_freq=self.checkpoint_freq, eps=self.eps,
             resolution=self.resolution, max_episode_steps=self.max_episode_steps,
-            torch_threads=self.torch_threads,
+            torch_threads=self.torch_threads, control_dt=self.control_dt,
         )
         if self.learning_starts is not None and self.learning_starts < 0:
             raise InvalidParameterError(f"learning_starts must be >= 0, got {self.learning_starts}")
@@ -144,6 +147,10 @@ class EvaluateConfig:
         "auto", "policy action space (auto: the model's run config.json, else joint)",
         ("auto", *ACTION_SPACES),
     )
+    control_dt: float | None = _opt(
+        None, "control period of the env [s] (default: the model's run config.json, else the "
+        "env's)"
+    )
     eps: float = _opt(0.1, "surface sampling resolution ε of the filter [m]")
     resolution: float = _opt(0.02, "voxel size of the PSF grid [m]")
     plots: bool = _opt(True, "write the PNG plots")
@@ -161,6 +168,7 @@ class EvaluateConfig:
                                         "use --action-space joint or auto with --controller")
         _check_positive(
             episodes=self.episodes, max_episode_steps=self.max_episode_steps, eps=self.eps,
+            control_dt=self.control_dt,
             resolution=self.resolution,
         )
 

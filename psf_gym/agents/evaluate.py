@@ -118,21 +118,34 @@ def _policy(cfg: EvaluateConfig, env: Any) -> tuple[Any, str]:
     return make_controller(cfg.controller), f"controller:{cfg.controller}"
 
 
+def _run_config(cfg: EvaluateConfig) -> dict[str, Any]:
+    """The training run's saved config (``config.json`` beside the model, or one folder up
+    for checkpoints), or {} for a scripted controller or a model without one."""
+    if cfg.model is None:
+        return {}
+    folder = Path(cfg.model).resolve().parent
+    for path in (folder / "config.json", folder.parent / "config.json"):
+        if path.is_file():
+            try:
+                return dict(json.loads(path.read_text()).get("config", {}))
+            except (OSError, ValueError):
+                continue
+    return {}
+
+
 def action_space_of(cfg: EvaluateConfig) -> str:
-    """The policy's action space: ``cfg.action_space``, or for ``auto`` the one recorded in
-    the training run's ``config.json`` (beside the model or one folder up, for checkpoints)."""
+    """The policy's action space: ``cfg.action_space``, or for ``auto`` the training run's."""
     if cfg.action_space != "auto":
         return cfg.action_space
-    if cfg.model is not None:
-        folder = Path(cfg.model).resolve().parent
-        for path in (folder / "config.json", folder.parent / "config.json"):
-            if path.is_file():
-                try:
-                    saved = json.loads(path.read_text()).get("config", {})
-                except (OSError, ValueError):
-                    continue
-                return str(saved.get("action_space", "joint"))
-    return "joint"
+    return str(_run_config(cfg).get("action_space", "joint"))
+
+
+def control_dt_of(cfg: EvaluateConfig) -> float | None:
+    """The env's control period [s]: ``cfg.control_dt``, else the training run's, else None."""
+    if cfg.control_dt is not None:
+        return cfg.control_dt
+    saved = _run_config(cfg).get("control_dt")
+    return float(saved) if saved is not None else None
 
 
 def run_episodes(cfg: EvaluateConfig) -> tuple[dict[str, list[EpisodeTrace]], str]:
@@ -145,11 +158,13 @@ def run_episodes(cfg: EvaluateConfig) -> tuple[dict[str, list[EpisodeTrace]], st
     traces: dict[str, list[EpisodeTrace]] = {}
     label = ""
     action_space = action_space_of(cfg)
+    control_dt = control_dt_of(cfg)
     for mode in cfg.modes:
         env = make_env(
             cfg.env, filter=mode, seed=cfg.seed, max_episode_steps=cfg.max_episode_steps,
             wrapper_kwargs={"eps": cfg.eps, "resolution": cfg.resolution}, monitor=False,
             action_space=action_space,
+            env_kwargs={"control_dt": control_dt} if control_dt is not None else None,
         )
         try:
             policy, label = _policy(cfg, env)

@@ -106,6 +106,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         cfg.env, cfg.n_envs, filter=cfg.filter, seed=cfg.seed, vec_env=cfg.vec_env,
         max_episode_steps=cfg.max_episode_steps, wrapper_kwargs=wrapper_kwargs,
         action_space=cfg.action_space,
+        env_kwargs={"control_dt": cfg.control_dt} if cfg.control_dt is not None else None,
     )
     try:
         hp = hyperparameters(cfg)

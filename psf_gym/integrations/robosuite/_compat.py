@@ -13,7 +13,8 @@ from psf_gym.errors import PSFError
 
 #: Newest MuJoCo release robosuite 1.5.2 runs on.
 MAX_MUJOCO = (3, 9, 0)
-INSTALL_HINT = "pip install -e '.[robosuite]' (robosuite==1.5.2 with mujoco<=3.9.0)"
+INSTALL_HINT = ("pip install -e '.[robosuite]' && pip install --no-deps robosuite==1.5.2 "
+                "(the extra pins mujoco<=3.9.0; see the README)")
 
 
 class RobosuiteUnavailableError(PSFError, ImportError):

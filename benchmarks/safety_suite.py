@@ -31,7 +31,7 @@ RESOLUTION = {CLUTTER: 0.02, DYNAMIC: 0.04}
 
 
 def main(seeds: int = 20, controls: tuple[str, ...] = ("kinematic", "dynamic"),
-         out: str | None = None, max_steps: int = 300) -> dict:
+         out: str | None = None, max_steps: int = 300, first_seed: int = 0) -> dict:
     episodes = []
     start = time.perf_counter()
     jobs = [(e, c, f, ctl) for e in PLAN for ctl in controls for f in (True, False)
@@ -39,7 +39,7 @@ def main(seeds: int = 20, controls: tuple[str, ...] = ("kinematic", "dynamic"),
     for env_id, ctrl_name, filt, control in tqdm(jobs, desc="safety suite"):
         env = make_filtered_env(env_id, filter_on=filt, control=control,
                                 wrapper_kwargs={"resolution": RESOLUTION[env_id]})
-        for seed in range(seeds):
+        for seed in range(first_seed, first_seed + seeds):
             episodes.append(run_episode(env_id, ctrl_name, filter_on=filt, seed=seed,
                                         control=control, max_steps=max_steps, env=env))
         env.close()
@@ -69,5 +69,7 @@ if __name__ == "__main__":
     parser.add_argument("--controls", default="kinematic,dynamic")
     parser.add_argument("--max-steps", type=int, default=300)
     parser.add_argument("--out", default=None)
+    parser.add_argument("--first-seed", type=int, default=0,
+                        help="seeds first_seed .. first_seed + seeds - 1 (to split a run)")
     a = parser.parse_args()
-    main(a.seeds, tuple(a.controls.split(",")), a.out, a.max_steps)
+    main(a.seeds, tuple(a.controls.split(",")), a.out, a.max_steps, a.first_seed)

@@ -96,6 +96,15 @@ def margin_row(jac_i, support_row, grad_norm, v_bound, dt, hess, grad_bound, dhd
 
 
 @nb.njit(cache=True, fastmath=False)
+def _curvature(e0, e1, e2, acc, lin, grad_norm, dt, hess, grad_bound, dhdt_lip):
+    """K from |J v| = |(e0, e1, e2)|, the acceleration bound ``acc`` and the ℓ1 speed
+    bound ``lin`` (the common tail of :func:`curvature_at` and :func:`candidate_curvature`)."""
+    speed = min(np.sqrt(e0 * e0 + e1 * e1 + e2 * e2) + dt * acc, lin)
+    lip = min(grad_bound, grad_norm + hess * dt * speed)
+    return hess * speed * speed + lip * acc + 2.0 * dhdt_lip * speed
+
+
+@nb.njit(cache=True, fastmath=False)
 def curvature_at(jac_i, dbar, c, grad_norm, v, dt, hess, grad_bound, dhdt_lip):
     """K_i(v) for one given v in the box: the bound used to verify a candidate velocity.
 
@@ -114,9 +123,7 @@ def curvature_at(jac_i, dbar, c, grad_norm, v, dt, hess, grad_bound, dhdt_lip):
         e0 += jac_i[0, j] * v[j]
         e1 += jac_i[1, j] * v[j]
         e2 += jac_i[2, j] * v[j]
-    speed = min(np.sqrt(e0 * e0 + e1 * e1 + e2 * e2) + dt * acc, lin)
-    lip = min(grad_bound, grad_norm + hess * dt * speed)
-    return hess * speed * speed + lip * acc + 2.0 * dhdt_lip * speed
+    return _curvature(e0, e1, e2, acc, lin, grad_norm, dt, hess, grad_bound, dhdt_lip)
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -149,9 +156,7 @@ def candidate_curvature(jac_i, support_row, dbar, grad_norm, v, dt, hess, grad_b
         e0 += jac_i[0, j] * v[j]
         e1 += jac_i[1, j] * v[j]
         e2 += jac_i[2, j] * v[j]
-    speed = min(np.sqrt(e0 * e0 + e1 * e1 + e2 * e2) + dt * acc, lin)
-    lip = min(grad_bound, grad_norm + hess * dt * speed)
-    return hess * speed * speed + lip * acc + 2.0 * dhdt_lip * speed
+    return _curvature(e0, e1, e2, acc, lin, grad_norm, dt, hess, grad_bound, dhdt_lip)
 
 
 @nb.njit(cache=True, fastmath=False)

@@ -357,3 +357,23 @@ def test_end_effector_action_space_trains_and_evaluates_from_its_config(tmp_path
     assert data["summary"]["on"]["steps"] == 10
     with pytest.raises(InvalidParameterError, match="joint"):
         C.EvaluateConfig(controller="goal", action_space="ee")
+
+
+@needs_envs
+def test_wall_clock_budget_stops_training_and_saves(tmp_path):
+    from psf_gym.agents.train import train
+
+    cfg = C.TrainConfig(
+        env=ENV, algo="sac", filter="on", timesteps=1_000_000, n_envs=2, vec_env="dummy",
+        net_arch=(16,), buffer_size=500, learning_starts=20, batch_size=20, train_freq=2,
+        gradient_steps=1, max_minutes=0.05, max_episode_steps=50, progress_bar=False,
+        out=str(tmp_path),
+    )
+    res = train(cfg)
+    meta = json.loads(res.config_path.read_text())
+    assert res.model_path.is_file() and meta["result"]["stopped_by_time_budget"]
+    assert 0 < meta["result"]["timesteps"] < cfg.timesteps
+    assert res.wall_time < 3.0 * 60 * cfg.max_minutes + 10.0
+    assert meta["hyperparameters"]["train_freq"] == 2
+    with pytest.raises(InvalidParameterError, match="max_minutes"):
+        C.TrainConfig(max_minutes=0)

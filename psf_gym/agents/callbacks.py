@@ -8,6 +8,8 @@ the window minimum of h is tracked here and reset whenever SB3 has dumped.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
@@ -72,3 +74,24 @@ class SafetyMetricsCallback(BaseCallback):
         # Off-policy algorithms dump every few episodes only: flush what is pending so the
         # last window (or a short run's only one) reaches TensorBoard.
         self.logger.dump(self.num_timesteps)
+
+
+class WallClockBudget(BaseCallback):
+    """Stop training once ``seconds`` of wall time have passed since training started.
+
+    The budget of a run is then a time (the issue's "30 minutes on this CPU"), not a step
+    count whose duration depends on the machine's load. ``train`` saves the model as usual.
+    """
+
+    def __init__(self, seconds: float, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        if not seconds > 0:
+            raise ValueError(f"seconds must be > 0, got {seconds}")
+        self.seconds = float(seconds)
+        self._deadline = np.inf
+
+    def _on_training_start(self) -> None:
+        self._deadline = time.perf_counter() + self.seconds
+
+    def _on_step(self) -> bool:
+        return time.perf_counter() < self._deadline

@@ -80,6 +80,11 @@ class TrainConfig:
     learning_starts: int | None = _opt(None, "random steps before sac/td3 start learning")
     gamma: float | None = _opt(None, "discount factor (default: per-algorithm)")
     n_steps: int | None = _opt(None, "ppo rollout length per env")
+    train_freq: int | None = _opt(None, "sac/td3: env steps (per env) between updates (default 1)")
+    gradient_steps: int | None = _opt(None, "sac/td3: gradient steps per update (default 1)")
+    max_minutes: float | None = _opt(
+        None, "wall-clock training budget [min]: stop (and save) once it is spent"
+    )
     checkpoint_freq: int = _opt(25_000, "save a checkpoint every this many total steps")
     vec_env: str = _opt("auto", "vectorization (auto: subproc when n_envs > 1)", VEC_ENVS)
     intervention_penalty: float = _opt(0.0, "reward penalty λ‖a_safe − a_nom‖² (filter on)")
@@ -106,7 +111,9 @@ class TrainConfig:
         _check_positive(
             timesteps=self.timesteps, n_envs=self.n_envs, learning_rate=self.learning_rate,
             batch_size=self.batch_size, buffer_size=self.buffer_size, gamma=self.gamma,
-            n_steps=self.n_steps, checkpoint_freq=self.checkpoint_freq, eps=self.eps,
+            n_steps=self.n_steps, train_freq=self.train_freq,
+            gradient_steps=self.gradient_steps, max_minutes=self.max_minutes,
+            checkpoint_freq=self.checkpoint_freq, eps=self.eps,
             resolution=self.resolution, max_episode_steps=self.max_episode_steps,
             torch_threads=self.torch_threads, control_dt=self.control_dt,
         )

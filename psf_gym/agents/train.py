@@ -70,8 +70,8 @@ def hyperparameters(cfg: TrainConfig) -> dict[str, Any]:
             ),
             gamma=cfg.gamma or 0.98,
             tau=0.005,
-            train_freq=1,
-            gradient_steps=1,
+            train_freq=cfg.train_freq or 1,
+            gradient_steps=cfg.gradient_steps or 1,
         )
     return hp
 
@@ -92,7 +92,7 @@ def train(cfg: TrainConfig) -> TrainResult:
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.noise import NormalActionNoise
 
-    from psf_gym.agents.callbacks import SafetyMetricsCallback
+    from psf_gym.agents.callbacks import SafetyMetricsCallback, WallClockBudget
 
     torch.set_num_threads(cfg.torch_threads)
     out = Path(cfg.out)
@@ -135,6 +135,7 @@ def train(cfg: TrainConfig) -> TrainResult:
                 CheckpointCallback(save_freq, str(out / "checkpoints"), name_prefix="model"),
                 SafetyMetricsCallback(),
             ]
+            + ([WallClockBudget(cfg.max_minutes * 60.0)] if cfg.max_minutes else [])
         )
         start = time.perf_counter()
         try:
@@ -149,6 +150,9 @@ def train(cfg: TrainConfig) -> TrainResult:
             "timesteps": int(model.num_timesteps),
             "wall_time_s": wall,
             "steps_per_second": model.num_timesteps / max(wall, 1e-9),
+            "stopped_by_time_budget": bool(
+                cfg.max_minutes and model.num_timesteps < cfg.timesteps
+            ),
             "model": str(model_path),
         }
         _write_json(config_path, meta)

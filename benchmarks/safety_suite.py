@@ -6,7 +6,9 @@ Prints, per scene / control mode / filter setting: episodes, collision episodes,
 steps, smallest true distance reached, and the goal controller's success rate. Writes the
 episodes to a JSON file.
 
-Run: ``python benchmarks/safety_suite.py --seeds 50 [--out reports/safety_suite.json]``.
+Run: ``python benchmarks/safety_suite.py --seeds 50 [--out reports/safety_suite.json]``;
+``--obstacle-arm ur5e --scenes dynamic`` runs the dynamic scene with robosuite's UR5e as the
+obstacle arm (needs robosuite's assets: run it with the robosuite venv's python).
 """
 
 from __future__ import annotations
@@ -31,13 +33,17 @@ RESOLUTION = {CLUTTER: 0.02, DYNAMIC: 0.04}
 
 
 def main(seeds: int = 20, controls: tuple[str, ...] = ("kinematic", "dynamic"),
-         out: str | None = None, max_steps: int = 300, first_seed: int = 0) -> dict:
+         out: str | None = None, max_steps: int = 300, first_seed: int = 0,
+         obstacle_arm: str = "simple", scenes: tuple[str, ...] = ("clutter", "dynamic")) -> dict:
     episodes = []
     start = time.perf_counter()
-    jobs = [(e, c, f, ctl) for e in PLAN for ctl in controls for f in (True, False)
+    chosen = [e for e, name in ((CLUTTER, "clutter"), (DYNAMIC, "dynamic")) if name in scenes]
+    jobs = [(e, c, f, ctl) for e in chosen for ctl in controls for f in (True, False)
             for c in PLAN[e]]
+    arm = {DYNAMIC: {"obstacle_arm": obstacle_arm}} if obstacle_arm != "simple" else {}
     for env_id, ctrl_name, filt, control in tqdm(jobs, desc="safety suite"):
         env = make_filtered_env(env_id, filter_on=filt, control=control,
+                                env_kwargs=arm.get(env_id),
                                 wrapper_kwargs={"resolution": RESOLUTION[env_id]})
         for seed in range(first_seed, first_seed + seeds):
             episodes.append(run_episode(env_id, ctrl_name, filter_on=filt, seed=seed,
@@ -71,5 +77,9 @@ if __name__ == "__main__":
     parser.add_argument("--out", default=None)
     parser.add_argument("--first-seed", type=int, default=0,
                         help="seeds first_seed .. first_seed + seeds - 1 (to split a run)")
+    parser.add_argument("--obstacle-arm", default="simple", choices=("simple", "ur5e"),
+                        help="obstacle arm of the dynamic scene")
+    parser.add_argument("--scenes", default="clutter,dynamic")
     a = parser.parse_args()
-    main(a.seeds, tuple(a.controls.split(",")), a.out, a.max_steps, a.first_seed)
+    main(a.seeds, tuple(a.controls.split(",")), a.out, a.max_steps, a.first_seed,
+         a.obstacle_arm, tuple(a.scenes.split(",")))

@@ -7,8 +7,10 @@ Importing this package registers::
 
 with string entry points (MuJoCo is only imported when an environment is made) and a
 500-step time limit (5 s at the default 100 Hz control rate). It also registers the robosuite
-ids of :data:`ROBOSUITE_ENV_IDS` (``psf_gym/RobosuiteLift-Panda-v0``, ...); robosuite is
-imported only when one of them is made, and they need the ``robosuite`` extra.
+ids of :data:`ROBOSUITE_ENV_IDS` (``psf_gym/RobosuiteLift-Panda-v0``, ...,
+``psf_gym/FR3ReachDynamicUR5e-v0``: FR3ReachDynamic with robosuite's UR5e as the obstacle arm,
+500 steps); robosuite is imported only when one of them is made, and they need the
+``robosuite`` extra (the UR5e id only robosuite's asset files).
 """
 
 from __future__ import annotations

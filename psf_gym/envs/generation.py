@@ -21,7 +21,9 @@ A scene is generated from the env's ``np_random`` only, in this order:
    samples), it stays outside the moving keep-out cylinder ``keepout_moving`` (the region around
    the base where only joints 1–2 act and no control can evade, paper end of §IV.C), ``>=
    goal_margin`` from the goal and above the table; the arm's ball must also come within 0.8 m
-   of the FR3's shoulder (it is driven into the workspace).
+   of the FR3's shoulder (it is driven into the workspace). The UR5e obstacle arm
+   (``SceneLayout.arm == "ur5e"``) is sampled and checked the same way by
+   :meth:`.ur5e_motion.UR5eArm.place`, on its mesh hulls with certified GJK distances.
 
 The table is exempt from ``start_clearance``: the FR3 stands on it (fr3_link1 is 0.14 m above
 it at every joint-1 angle). The witness ``q_goal`` is checked against static obstacles only:
@@ -95,6 +97,11 @@ class SceneGenerator:
         self._home.qpos[index.qpos] = limits.q_home
         self._times = np.arange(0.0, config.horizon + 1e-9, config.check_dt)
         self.targets = self._strike_targets()
+        self._ur5e = None
+        if index.arm_base >= 0 and index.arm_kind == "ur5e":
+            from psf_gym.envs.ur5e_motion import UR5eArm
+
+            self._ur5e = UR5eArm(model, index)  # its sampling and admission (lazy import)
 
     def _set_probe(self, gid: int, kind: str, size, pos) -> None:
         m = self.model
@@ -270,7 +277,9 @@ class SceneGenerator:
                     break
             self._home.mocap_pos[mid] = (0.0, 0.0, -12.0 - i)
         arm = None
-        if c.with_arm and ix.arm_base >= 0:
+        if c.with_arm and self._ur5e is not None:
+            arm = self._ur5e.place(rng, goal, self)
+        elif c.with_arm and ix.arm_base >= 0:
             targets = self._targets_clear_of(goal, scene.ARM_BALL_RADIUS)
             for k in range(2 * c.tries):  # aimed first; unaimed if the goal leaves no target
                 if k < c.tries and targets.points.shape[0]:

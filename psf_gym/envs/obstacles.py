@@ -4,8 +4,8 @@ Three kinds of obstacle live in the scene slots of :mod:`.scene`:
 
 * :class:`StaticObstacle` — a box (half extents, yaw rotation) or a sphere, fixed to the world;
 * :class:`MovingSphere` — a sphere whose centre follows a :class:`SmoothPath`;
-* :class:`ArmMotion` — the 3-link obstacle arm (``scene.ARM_MJCF``) whose joint angles follow a
-  :class:`SmoothPath`, carrying a ball into the FR3's workspace.
+* :class:`ArmMotion` — the obstacle arm (the 3-link ``scene.ARM_MJCF`` carrying a ball, or the
+  UR5e of :mod:`.ur5e_motion`) whose joint angles follow a :class:`SmoothPath`.
 
 A :class:`SmoothPath` is ``x(t) = offset + sum_k A_k * sin(omega_k t + phi_k)`` (per component
 phases), so ``|dx/dt| <= sum_k omega_k ||A_k||`` for all ``t``: the samplers scale the amplitudes
@@ -83,16 +83,23 @@ class MovingSphere(NamedTuple):
 
 
 class ArmMotion(NamedTuple):
-    """The obstacle arm: mount position (3,) [m] and joint path (yaw, pitch, elbow) [rad]."""
+    """The obstacle arm: mount position (3,) [m] and joint path [rad].
+
+    The joints are (yaw, pitch, elbow) for the simple arm, the UR5e's 6 joints for it;
+    ``reach`` (n_joints,) [m] bounds every arm point's distance from each joint axis
+    (default :data:`ARM_REACH`, the simple arm's; the UR5e's is ``UR5eGeometry.reach``).
+    """
 
     mount: np.ndarray
     joints: SmoothPath
-    strike_time: float | None = None  # [s] when the ball reaches its target point, if aimed
+    strike_time: float | None = None  # [s] when the ball (UR5e: wrist) reaches its target
+    reach: np.ndarray | None = None
 
     def speed_bound(self) -> float:
-        """Bound on the speed of every point of the arm and its ball [m/s]."""
-        rates = np.abs(self.joints.amplitudes) * self.joints.omegas[:, None]  # (K, 3)
-        return float(ARM_REACH @ rates.sum(axis=0))
+        """Bound on the speed of every point of the arm (and its ball) [m/s]."""
+        rates = np.abs(self.joints.amplitudes) * self.joints.omegas[:, None]  # (K, n_joints)
+        reach = ARM_REACH if self.reach is None else self.reach
+        return float(reach @ rates.sum(axis=0))
 
 
 class ObstacleSet(NamedTuple):
@@ -361,10 +368,11 @@ class MotionTable(NamedTuple):
         n = self.n_moving
         if n:  # the movers are the scene's only mocap bodies, ids 0..n-1
             data.mocap_pos[:n] = pos[: 3 * n].reshape(n, 3)
-        if pos.size > 3 * n:  # arm joints are consecutive in qpos and qvel
+        k = pos.size - 3 * n
+        if k:  # arm joints are consecutive in qpos and qvel
             a, b = index.arm_qpos[0], index.arm_dof[0]
-            data.qpos[a:a + 3] = pos[3 * n:]
-            data.qvel[b:b + 3] = rate[3 * n:]
+            data.qpos[a:a + k] = pos[3 * n:]
+            data.qvel[b:b + k] = rate[3 * n:]
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -384,8 +392,14 @@ def _evaluate(times, offset, amp, omega, phase):
 
 
 def geom_shapes(model: mujoco.MjModel, data: mujoco.MjData, geoms) -> list:
-    """:mod:`psf_gym.geometry` shapes of box, sphere and capsule geoms at ``data``'s pose."""
+    """:mod:`psf_gym.geometry` shapes of box, sphere, capsule and mesh geoms at ``data``'s pose.
+
+    A mesh geom becomes a :class:`~psf_gym.geometry.ConvexMesh` containing its vertices' hull
+    (what MuJoCo collides) within 5 mm, with ~10x fewer faces
+    (:func:`.hull_distance.enclosing_polytope`), posed in the world frame.
+    """
     from psf_gym import geometry as g
+    from psf_gym.envs.hull_distance import mesh_shape
 
     shapes = []
     for gid in np.asarray(geoms).tolist():
@@ -398,6 +412,8 @@ def geom_shapes(model: mujoco.MjModel, data: mujoco.MjData, geoms) -> list:
         elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
             axis = rot[:, 2] * size[1]
             shapes.append(g.Capsule(c - axis, c + axis, float(size[0])))
+        elif kind == mujoco.mjtGeom.mjGEOM_MESH:
+            shapes.append(mesh_shape(model, data, gid))
         else:
             raise TypeError(f"geom {gid} has a type without an analytic shape: {kind}")
     return shapes

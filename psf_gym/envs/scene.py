@@ -61,13 +61,23 @@ ARM_SHOULDER_HEIGHT = 0.6  # [m]
 ARM_BALL_RADIUS = 0.08  # [m]
 
 
+ARM_KINDS = ("simple", "ur5e")  # the obstacle arms a scene can carry
+
+
 class SceneLayout(NamedTuple):
-    """Number of obstacle slots of each kind (fixed per environment)."""
+    """Number of obstacle slots of each kind (fixed per environment).
+
+    ``arm`` picks the obstacle arm when ``with_arm``: ``"simple"`` (:data:`ARM_MJCF`) or
+    ``"ur5e"`` (robosuite's UR5e collision meshes, :mod:`psf_gym.integrations.ur5e`, read from
+    ``arm_root``, robosuite's package folder; default: the installed robosuite).
+    """
 
     n_boxes: int
     n_spheres: int
     n_moving: int
     with_arm: bool
+    arm: str = "simple"
+    arm_root: str | None = None
 
 
 class RobotLimits(NamedTuple):
@@ -93,13 +103,14 @@ class SceneIndex(NamedTuple):
     moving: np.ndarray  # sphere geoms on mocap bodies
     moving_mocap: np.ndarray  # their mocap ids
     arm_geoms: np.ndarray
-    arm_qpos: np.ndarray  # (3,) or (0,)
+    arm_qpos: np.ndarray  # (3,) simple arm, (6,) UR5e or (0,)
     arm_dof: np.ndarray
     arm_base: int  # body id of the arm's base (-1 without arm)
     ee_site: int
     goal_site: int
     probe_keepout: int
     probe_goal: int
+    arm_kind: str = "simple"  # one of ARM_KINDS (meaningful only with arm_base >= 0)
 
 
 def fr3_xml_path() -> Path:
@@ -168,6 +179,23 @@ def _fr3_spec(limits: RobotLimits) -> mujoco.MjSpec:
     return spec
 
 
+def _arm_spec(layout: SceneLayout) -> mujoco.MjSpec:
+    if layout.arm == "simple":
+        return mujoco.MjSpec.from_string(ARM_MJCF)
+    if layout.arm != "ur5e":
+        from psf_gym.errors import UnknownOptionError
+
+        raise UnknownOptionError("obstacle arm", layout.arm, ARM_KINDS)
+    from psf_gym.integrations.ur5e import ur5e_spec
+
+    arm = ur5e_spec(layout.arm_root)
+    for body in arm.bodies:  # driven kinematically: gravity must not fight the overwrite
+        body.gravcomp = 1.0
+    for geom in arm.geoms:
+        geom.rgba = [0.3, 0.3, 0.8, 1.0]
+    return arm
+
+
 @functools.lru_cache(maxsize=8)
 def _compiled(layout: SceneLayout, limits_key: bytes) -> mujoco.MjModel:
     limits = robot_limits()
@@ -187,7 +215,7 @@ def _compiled(layout: SceneLayout, limits_key: bytes) -> mujoco.MjModel:
         _obstacle_geom(body, f"obstacle_moving{i}", sphere, (0.05, 0, 0), (0, 0, 0),
                        (0.9, 0.6, 0.1, 1))
     if layout.with_arm:
-        arm = mujoco.MjSpec.from_string(ARM_MJCF)
+        arm = _arm_spec(layout)
         for geom in arm.geoms:
             geom.group, geom.contype, geom.conaffinity = OBSTACLE_GROUP, 0, 1
         mount = world.add_body(name="arm_mount", pos=[1.1, 0, 0])
@@ -233,9 +261,10 @@ def index_scene(model: mujoco.MjModel) -> SceneIndex:
         and model.geom_contype[g]
     ])
     moving = _ids(model, "obstacle_moving")
-    arm_joints = [j for j in ("yaw", "pitch", "elbow") if f"obstacle_arm_{j}" in
-                  [model.joint(i).name for i in range(model.njnt)]]
-    arm_j = [model.joint(f"obstacle_arm_{j}") for j in arm_joints]
+    # Every joint of the attached arm, in model order (yaw, pitch, elbow for the simple arm;
+    # shoulder_pan ... wrist_3 for the UR5e).
+    arm_j = [model.joint(i) for i in range(model.njnt)
+             if model.joint(i).name.startswith("obstacle_arm_")]
     has_arm = bool(arm_j)
     arm_qpos = np.array([j.qposadr[0] for j in arm_j], dtype=np.int64)
     arm_dof = np.array([j.dofadr[0] for j in arm_j], dtype=np.int64)
@@ -254,6 +283,8 @@ def index_scene(model: mujoco.MjModel) -> SceneIndex:
         ee_site=model.site("ee_site").id, goal_site=model.site("goal_marker").id,
         probe_keepout=model.geom("probe_keepout").id,
         probe_goal=model.geom("probe_goal").id,
+        arm_kind="ur5e" if arm_j and arm_j[0].name == "obstacle_arm_shoulder_pan_joint"
+        else "simple",
     )
 
 

@@ -10,6 +10,8 @@ For the guaranteed obstacle speed bound of ``FR3ReachDynamic`` the module also g
 arm's reach: :attr:`UR5eGeometry.reach` ``[j]`` bounds the distance of every collision point
 distal to joint ``j`` from that joint's axis, in every configuration, so every point of the
 arm moves at most at ``reach @ |q_dot|`` [m/s] (:func:`ur5e_speed_bound`).
+:func:`arm_geometry` computes the same facts for the UR5e attached to a scene (the
+``"ur5e"`` obstacle arm of ``FR3ReachDynamic``, :mod:`psf_gym.envs.ur5e_motion`).
 """
 
 from __future__ import annotations
@@ -84,12 +86,36 @@ def ur5e_spec(root: str | Path | None = None) -> mujoco.MjSpec:
 def ur5e_geometry(root: str | Path | None = None) -> UR5eGeometry:
     """Joint ranges and the reach bound of the UR5e (compiled once from its spec)."""
     model = ur5e_spec(root).compile()
+    return arm_geometry(model, model.body("base").id)
+
+
+def arm_geometry(model: mujoco.MjModel, base: int) -> UR5eGeometry:
+    """:class:`UR5eGeometry` of the kinematic subtree rooted at body ``base`` of ``model``.
+
+    Works on the UR5e alone and on a scene it is attached to (then ``joint_names`` carry the
+    attachment prefix); ``extent`` is measured from ``base``'s origin, so the pose of the
+    mount does not enter.
+
+    Raises:
+        InvalidInputError: If ``base`` is not a body id or its subtree has no hinge joint.
+    """
+    nb = model.nbody
+    if not 0 < base < nb:
+        raise InvalidInputError(f"base must be a body id in 1..{nb - 1}, got {base}")
+    inside = np.zeros(nb, dtype=bool)
+    inside[base] = True
+    for b in range(base + 1, nb):  # MuJoCo numbers parents before children
+        inside[b] = inside[model.body_parentid[b]]
+    joints = [j for j in range(model.njnt) if inside[model.jnt_bodyid[j]]]
+    if not joints:
+        raise InvalidInputError(f"body {model.body(base).name!r} carries no joint")
     data = mujoco.MjData(model)
     mujoco.mj_kinematics(model, data)
-    nb = model.nbody
     rho = np.zeros(nb)  # farthest collision vertex of each body from its origin
     for g in range(model.ngeom):
         b = model.geom_bodyid[g]
+        if not inside[b]:
+            continue
         if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
             mid = model.geom_dataid[g]
             adr, num = model.mesh_vertadr[mid], model.mesh_vertnum[mid]
@@ -99,8 +125,8 @@ def ur5e_geometry(root: str | Path | None = None) -> UR5eGeometry:
             far = float(np.linalg.norm(data.geom_xpos[g] - data.xpos[b]) + model.geom_rbound[g])
         rho[b] = max(rho[b], far)
     offset = np.linalg.norm(model.body_pos, axis=1)  # |origin of body in its parent| [m]
-    reach = np.zeros(model.njnt)
-    for j in range(model.njnt):
+    reach = np.zeros(len(joints))
+    for i, j in enumerate(joints):
         body = model.jnt_bodyid[j]
         # Walk every descendant chain: distance to the joint's axis point <= the sum of the
         # body offsets along the chain + the body's own radius (triangle inequality).
@@ -111,13 +137,15 @@ def ur5e_geometry(root: str | Path | None = None) -> UR5eGeometry:
             if lever[parent] > -np.inf:
                 lever[b] = lever[parent] + offset[b]
         distal = lever > -np.inf
-        reach[j] = float(np.max(lever[distal] + rho[distal]))
+        reach[i] = float(np.max(lever[distal] + rho[distal]))
     extent_lever = np.zeros(nb)
-    for b in range(1, nb):
-        extent_lever[b] = extent_lever[model.body_parentid[b]] + offset[b]
-    names = tuple(model.joint(j).name for j in range(model.njnt))
-    return UR5eGeometry(names, model.jnt_range[:, 0].copy(), model.jnt_range[:, 1].copy(),
-                        reach, float(np.max(extent_lever + rho)))
+    for b in range(base + 1, nb):
+        if inside[b]:
+            extent_lever[b] = extent_lever[model.body_parentid[b]] + offset[b]
+    names = tuple(model.joint(j).name for j in joints)
+    rng = model.jnt_range[joints]
+    return UR5eGeometry(names, rng[:, 0].copy(), rng[:, 1].copy(), reach,
+                        float(np.max((extent_lever + rho)[inside])))
 
 
 def ur5e_speed_bound(geometry: UR5eGeometry, joint_rates) -> float:

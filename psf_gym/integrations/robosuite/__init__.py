@@ -12,11 +12,16 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-ROBOSUITE_ENV_IDS = ("psf_gym/RobosuiteLift-Panda-v0", "psf_gym/RobosuiteStack-Panda-v0")
+ROBOSUITE_ENV_IDS = ("psf_gym/RobosuiteLift-Panda-v0", "psf_gym/RobosuiteStack-Panda-v0",
+                     "psf_gym/FR3ReachDynamicUR5e-v0")
 _ENTRY_POINTS = {
     "psf_gym/RobosuiteLift-Panda-v0": "psf_gym.integrations.robosuite.make:lift_panda",
     "psf_gym/RobosuiteStack-Panda-v0": "psf_gym.integrations.robosuite.make:stack_panda",
+    # FR3ReachDynamic with robosuite's UR5e as the obstacle arm (its assets, no import).
+    "psf_gym/FR3ReachDynamicUR5e-v0": "psf_gym.envs.fr3_reach:FR3ReachDynamicEnv",
 }
+_EXTRA = {"psf_gym/FR3ReachDynamicUR5e-v0": {"kwargs": {"obstacle_arm": "ur5e"},
+                                             "max_episode_steps": 500}}
 _LAZY = {
     "RobosuiteAdapter": "psf_gym.integrations.robosuite.adapter",
     "make_robosuite_env": "psf_gym.integrations.robosuite.make",
@@ -31,7 +36,7 @@ def register() -> None:
     """Register every id of :data:`ROBOSUITE_ENV_IDS` (idempotent; imports no robosuite)."""
     for env_id, entry in _ENTRY_POINTS.items():
         if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry)
+            gym.register(id=env_id, entry_point=entry, **_EXTRA.get(env_id, {}))
 
 
 def __getattr__(name: str):

@@ -26,7 +26,7 @@ from psf_gym.envs import generation as gen
 from psf_gym.envs import observation as ob
 from psf_gym.envs import obstacles as obs
 from psf_gym.envs import scene
-from psf_gym.envs.distance import DistanceQuery
+from psf_gym.envs.distance import make_distance_query
 from psf_gym.envs.sensors import DepthSensor
 from psf_gym.envs.task import ReachTask
 from psf_gym.errors import (
@@ -98,7 +98,7 @@ class FR3ReachEnv(gym.Env):
         self.max_joint_velocity = self.limits.v_max.copy()
         self.workspace = (np.array([-1.0, -1.0, 0.0]), np.array([1.0, 1.0, 2.0]))
         self.robot_geom_ids = self.index.robot_geoms.copy()
-        self._dist = DistanceQuery(self.model, self.robot_geom_ids, [], distance_cutoff)
+        self._dist = make_distance_query(self.model, self.robot_geom_ids, [], distance_cutoff)
         self.sensor = DepthSensor(self.model, self.index.robot_bodies, **(sensor_kwargs or {}))
         self._key_geoms = np.array([g for g in self.robot_geom_ids if self.model.body(
             self.model.geom_bodyid[g]).name in _KEY_GEOM_BODIES], dtype=np.int64)

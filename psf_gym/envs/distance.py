@@ -240,3 +240,29 @@ def geom_set_distance(model: mujoco.MjModel, data: mujoco.MjData, geoms_a, geoms
         for b in np.asarray(geoms_b).tolist():
             best = min(best, mujoco.mj_geomDistance(model, data, a, b, best, None))
     return best
+
+
+def mj_distance_reliable(version: str | None = None) -> bool:
+    """Whether ``mj_geomDistance`` can be trusted for separated mesh pairs.
+
+    MuJoCo <= 3.9 returns exactly 0.0 for some clearly separated mesh/box pairs
+    (google-deepmind/mujoco#3383; the FR3's link 1 against the table reads 0.0 at every
+    step, where GJK gives 0.141 m), so the environments measure with the certified GJK of
+    :class:`~psf_gym.envs.hull_distance.HullDistanceQuery` there.
+
+    Args:
+        version: A MuJoCo version string; default: the installed one.
+    """
+    parts = (version or mujoco.__version__).split(".")
+    major, minor = int(parts[0]), int("".join(ch for ch in parts[1] if ch.isdigit()) or 0)
+    return (major, minor) >= (3, 10)
+
+
+def make_distance_query(model: mujoco.MjModel, robot_geoms, obstacle_geoms,
+                        cutoff: float = 0.5) -> DistanceQuery:
+    """:class:`DistanceQuery`, or its GJK variant where MuJoCo's narrow phase is unreliable."""
+    if mj_distance_reliable():
+        return DistanceQuery(model, robot_geoms, obstacle_geoms, cutoff)
+    from psf_gym.envs.hull_distance import HullDistanceQuery
+
+    return HullDistanceQuery(model, robot_geoms, obstacle_geoms, cutoff)

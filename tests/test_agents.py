@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -337,7 +338,7 @@ def test_evaluate_controller_end_to_end(tmp_path):
 
 @needs_envs
 def test_end_effector_action_space_trains_and_evaluates_from_its_config(tmp_path):
-    from psf_gym.agents.evaluate import action_space_of, control_dt_of
+    from psf_gym.agents.evaluate import action_space_of, control_dt_of, filter_settings_of
     from psf_gym.agents.train import train
 
     cfg = C.TrainConfig(
@@ -352,6 +353,8 @@ def test_end_effector_action_space_trains_and_evaluates_from_its_config(tmp_path
                           max_episode_steps=10, out=str(tmp_path / "eval"), quiet=True,
                           plots=False)
     assert action_space_of(ev) == "ee" and control_dt_of(ev) == 0.02
+    assert filter_settings_of(ev) == (0.1, 0.02)  # the training run's (its defaults here)
+    assert filter_settings_of(dataclasses.replace(ev, eps=0.05)) == (0.05, 0.02)
     evaluate(ev)
     data = json.loads((tmp_path / "eval" / "results.json").read_text())
     assert data["summary"]["on"]["steps"] == 10

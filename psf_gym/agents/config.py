@@ -158,8 +158,13 @@ class EvaluateConfig:
         None, "control period of the env [s] (default: the model's run config.json, else the "
         "env's)"
     )
-    eps: float = _opt(0.1, "surface sampling resolution ε of the filter [m]")
-    resolution: float = _opt(0.02, "voxel size of the PSF grid [m]")
+    eps: float | None = _opt(
+        None, "surface sampling resolution ε of the filter [m] (default: the training run's, "
+        "else 0.1)"
+    )
+    resolution: float | None = _opt(
+        None, "voxel size of the PSF grid [m] (default: the training run's, else 0.02)"
+    )
     plots: bool = _opt(True, "write the PNG plots")
     quiet: bool = _opt(False, "do not print the table")
 

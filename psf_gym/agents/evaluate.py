@@ -148,6 +148,15 @@ def control_dt_of(cfg: EvaluateConfig) -> float | None:
     return float(saved) if saved is not None else None
 
 
+def filter_settings_of(cfg: EvaluateConfig) -> tuple[float, float]:
+    """(ε, voxel size) [m] of the filter: the command's, else the training run's, else the
+    wrapper's defaults (0.1, 0.02): a policy is evaluated behind the filter it trained with."""
+    saved = _run_config(cfg)
+    eps = cfg.eps if cfg.eps is not None else saved.get("eps", 0.1)
+    res = cfg.resolution if cfg.resolution is not None else saved.get("resolution", 0.02)
+    return float(eps), float(res)
+
+
 def run_episodes(cfg: EvaluateConfig) -> tuple[dict[str, list[EpisodeTrace]], str]:
     """Roll out ``cfg.episodes`` episodes per filter setting; returns traces and policy label."""
     if cfg.model is not None:  # fail fast, before any env or PSF is built
@@ -159,10 +168,11 @@ def run_episodes(cfg: EvaluateConfig) -> tuple[dict[str, list[EpisodeTrace]], st
     label = ""
     action_space = action_space_of(cfg)
     control_dt = control_dt_of(cfg)
+    eps, resolution = filter_settings_of(cfg)
     for mode in cfg.modes:
         env = make_env(
             cfg.env, filter=mode, seed=cfg.seed, max_episode_steps=cfg.max_episode_steps,
-            wrapper_kwargs={"eps": cfg.eps, "resolution": cfg.resolution}, monitor=False,
+            wrapper_kwargs={"eps": eps, "resolution": resolution}, monitor=False,
             action_space=action_space,
             env_kwargs={"control_dt": control_dt} if control_dt is not None else None,
         )
@@ -192,11 +202,12 @@ def evaluate(cfg: EvaluateConfig) -> EvaluationResult:
         from psf_gym.agents.plots import plot_evaluation
 
         plots = [p.name for p in plot_evaluation(traces, out)]
+    eps, resolution = filter_settings_of(cfg)
     results = {
         "psf_gym_version": psf_gym.__version__,
         "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "command": "evaluate",
-        "config": to_dict(cfg),
+        "config": {**to_dict(cfg), "eps": eps, "resolution": resolution},
         "env": cfg.env,
         "policy": label,
         "summary": {mode: mode_summary(trs) for mode, trs in traces.items()},

@@ -5,6 +5,10 @@ Figures (median wall time per call, warm, after compilation; one run):
 * whole ``SafetyFilter.filter`` call (kinematics, Jacobians, PSF queries, QP build, solve,
   result) at ε = 0.1 and ε = 0.05, DAQP and OSQP, over states near obstacles with
   adversarial commands — both over every call and over the calls that needed the QP;
+* the same calls through the stage-by-stage reference path (``filter(..., reference=True)``,
+  the pre-fusion pipeline; ratio = reference / fused) and the fused call's stages: the
+  fused front kernel (kinematics → field → bounds → rows → check of v_nom), the DAQP
+  update + solve, the certification of its x and the result;
 * the QP solve alone at 1,700 CBF rows (ε = 0.01 samples, every k-th kept) and at all
   ε = 0.01 samples, DAQP and OSQP (the same-run baseline; ratio = OSQP / DAQP).
 
@@ -91,7 +95,47 @@ def bench_filter_call(robot, eps: float, calls: int, repeats: int) -> dict:
                     qp.append(res.solve_time)
         out[solver] = {"call_us": _median_us(wall), "solved_call_us": _median_us(solved),
                        "qp_us": _median_us(qp), "solved_fraction": len(solved) / len(wall)}
+        if solver == "daqp":
+            out["reference_us"] = _reference_call(f, qs, cmds, psf, repeats)
+            out["stages_us"] = _stages(f, qs, cmds, psf, repeats)
     return out
+
+
+def _reference_call(f, qs, cmds, psf, repeats: int) -> float:
+    """Median whole call [µs] through the stage-by-stage reference path, interleaved with
+    nothing else so that it sees the same machine state as the fused calls just before."""
+    times = []
+    for _ in range(repeats):
+        for q, v in zip(qs, cmds, strict=True):
+            t0 = time.perf_counter()
+            f.filter(q, v, psf, reference=True)
+            times.append(time.perf_counter() - t0)
+    return _median_us(times)
+
+
+def _stages(f, qs, cmds, psf, repeats: int) -> dict:
+    """Median time [µs] of each stage of the fused call, re-run stage by stage: the front
+    kernel, DAQP (update + solve, Python wrapper included) and the compiled certification
+    of its x together with the result arrays (``FusedStep.finish``)."""
+    from psf_gym.filter.escape import VERIFY_TOL
+    from psf_gym.filter.safety_filter import ACTIVE_TOL
+
+    fused, qp = f._fused, f.builder.qp
+    stages = {"front kernel": [], "DAQP update+solve": [], "certify + result": []}
+    for _ in range(repeats):
+        for q, v in zip(qs, cmds, strict=True):
+            t0 = time.perf_counter()
+            outcome, _ = fused.run(f, q, v, psf, 0.0)
+            t1 = time.perf_counter()
+            stages["front kernel"].append(t1 - t0)
+            if outcome != 0:  # only the calls that need the QP (SOLVE)
+                continue
+            out = f.solver.solve(qp)
+            t2 = time.perf_counter()
+            fused.finish(f, out.x, out.time, 0.0, t2, True, VERIFY_TOL, ACTIVE_TOL)
+            stages["DAQP update+solve"].append(t2 - t1)
+            stages["certify + result"].append(time.perf_counter() - t2)
+    return {k: _median_us(x) for k, x in stages.items() if x}
 
 
 def bench_qp_alone(robot, rows: int | None, calls: int, repeats: int) -> dict:
@@ -140,6 +184,11 @@ def main(quick: bool = False) -> dict:
                   f"{o / d:>11.1f}")
         print(f"{'':<28}  QP needed in {100 * r['daqp']['solved_fraction']:.0f}% of calls",
               flush=True)
+        ref = r["reference_us"]
+        print(f"{'ε=' + str(r['eps']) + ' reference path':<28}{r['movable']:>6}{ref:>10.1f}"
+              f"{'':>10}{ref / r['daqp']['call_us']:>11.2f}  (reference / fused, DAQP)")
+        for stage, us in r["stages_us"].items():
+            print(f"{'  fused: ' + stage:<34}{us:>10.1f}")
     for key, label, rows, n in (("qp_1700", "QP alone, ε=0.01 subset", 1700, calls // 4 + 5),
                                 ("qp_eps_0.01", "QP alone, ε=0.01", None, calls // 10 + 3)):
         figures[key] = r = bench_qp_alone(robot, rows, n, max(repeats // 3, 1))

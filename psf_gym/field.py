@@ -337,14 +337,24 @@ class SafetyFunction:
             above :meth:`gradient_bound` / :meth:`hessian_bound` (see :mod:`psf_gym.field_bounds`;
             the block cache lives until the next :meth:`update` or :meth:`reset`).
         """
+        grad, hess, wide = self.block_bounds().box_bounds(points, radius)
+        if wide.any():
+            grad[wide], hess[wide] = self.gradient_bound(), self.hessian_bound()
+        return grad, hess
+
+    def block_bounds(self) -> BlockBounds:
+        """The block cache behind :meth:`local_bounds` (created on first use, dropped by
+        :meth:`update`/:meth:`reset`); compiled callers read it via ``kernel_arrays``."""
         cache = self._bounds.get("blocks")
         if cache is None:
             cache = self._bounds["blocks"] = BlockBounds(self._h, self._grid.lower,
                                                          self._grid.spacing)
-        grad, hess, wide = cache.box_bounds(points, radius)
-        if wide.any():
-            grad[wide], hess[wide] = self.gradient_bound(), self.hessian_bound()
-        return grad, hess
+        return cache
+
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(h, ∂h/∂t samples, grid lower corner (3,) [m], 1/spacing [1/m]): what the
+        compiled evaluation ``_eval_range`` reads, for kernels that fuse the query."""
+        return self._h, self._rate, self._grid.lower, self._inv
 
     def dhdt_bound(self) -> float:
         """Upper bound on ``|∂h/∂t|`` [per s] over all space: the largest rate sample."""

@@ -152,6 +152,11 @@ class BlockBounds:
         self._blocks = np.empty((*nb_, 9))
         self._filled = np.zeros(nb_, dtype=np.bool_)
 
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+        """(h, blocks, filled, lower, 1/spacing): the arguments of :func:`_box_bounds` for
+        compiled callers that fuse the box query (they fill the cache in place)."""
+        return self._h, self._blocks, self._filled, self._lower, self._inv
+
     @property
     def filled_blocks(self) -> int:
         """Number of blocks computed so far."""

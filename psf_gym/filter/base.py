@@ -108,6 +108,11 @@ class QPData(NamedTuple):
     lower: np.ndarray
     upper: np.ndarray
 
+    def __reduce__(self):
+        # lo/lower (hi/upper) must stay views of blower (bupper) after unpickling: the
+        # builders write the views and the solvers read the stacked arrays
+        return _qp_from_stacked, (self.layout, self.H, self.f, self.A, self.blower, self.bupper)
+
     @classmethod
     def empty(cls, layout: VariableLayout, m: int) -> QPData:
         nx = layout.nx
@@ -115,6 +120,12 @@ class QPData(NamedTuple):
         bupper = np.full(nx + m, INF)
         return cls(layout, np.zeros((nx, nx)), np.zeros(nx), np.zeros((m, nx)), blower, bupper,
                    blower[:nx], bupper[:nx], blower[nx:], bupper[nx:])
+
+
+def _qp_from_stacked(layout, H, f, A, blower, bupper) -> QPData:
+    nx = layout.nx
+    return QPData(layout, H, f, A, blower, bupper, blower[:nx], bupper[:nx], blower[nx:],
+                  bupper[nx:])
 
 
 class Constraint(ABC):

@@ -17,7 +17,8 @@ from psf_gym.filter.base import (
     QPData,
     VariableLayout,
 )
-from psf_gym.filter.margin import candidate_curvature, margin_row
+from psf_gym.filter.certify import _certify, exact_violation
+from psf_gym.filter.margin import candidate_at, margin_at
 
 
 class VelocityLimit(BoxConstraint):
@@ -144,8 +145,7 @@ def _cbf_rows(value, gradient, dhdt, jac, alpha, eps0, support, dt, hess, grad_b
         vb[j] = max(abs(v_lo[j]), abs(v_hi[j]))
         if v_ref.shape[0] == n and vb[j] > 0.0:
             s_ref = max(s_ref, abs(v_ref[j]) / vb[j])
-    k = np.empty(n)
-    work = np.empty((4, n))
+    k, d, term, db, cc = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     for i in range(m):
         r = row + i
         g2 = 0.0
@@ -158,52 +158,21 @@ def _cbf_rows(value, gradient, dhdt, jac, alpha, eps0, support, dt, hess, grad_b
         upper[r] = 1e30
         if scol >= 0:
             gnorm = np.sqrt(gradient[i, 0] ** 2 + gradient[i, 1] ** 2 + gradient[i, 2] ** 2)
-            margin_row(jac[i], support[i], gnorm, vb, dt, hess[i], grad_bound[i], dhdt_lip, k,
-                       work)
+            margin_at(jac, i, support, gnorm, vb, dt, hess[i], grad_bound[i], dhdt_lip, k, d,
+                      term, db, cc)
             total = 0.0
             for j in range(n):
                 total += k[j] * vb[j]
-                dbar[i, j], c[i, j] = work[2, j], work[3, j]
+                dbar[i, j], c[i, j] = db[j], cc[j]
             secant[i] = 0.5 * dt * total
             # K(v) grows ~s² along v_ref, so K(v_ref)/s_ref per unit s is exact at v_ref;
             # with no nominal speed there is no reference: the secant is the only choice
             nominal[i] = secant[i]
             if s_ref > 0.0:
-                kref = candidate_curvature(jac[i], support[i], dbar[i], gnorm, v_ref, dt,
-                                           hess[i], grad_bound[i], dhdt_lip)
+                kref = candidate_at(jac, i, support, dbar, gnorm, v_ref, dt, hess[i],
+                                    grad_bound[i], dhdt_lip)
                 nominal[i] = 0.5 * dt * kref / s_ref
             A[r, scol] = -nominal[i]
-
-
-@nb.njit(cache=True, fastmath=False)
-def exact_violation(A, lower, upper, lo, hi, x, r0, r1, scol, jac, gradient, support, dbar,
-                    dt, hess, grad_bound, dhdt_lip, margin):
-    """Largest violation at x of every bound and row, the CBF rows r0:r1 with the exact
-    margin (dt/2)·K_i(v) of :func:`~psf_gym.filter.margin.candidate_curvature` in place of
-    their s column (written to ``margin``); ≤ 0 means x is certified. ``hess`` and
-    ``grad_bound`` are per row (M,)."""
-    n = jac.shape[2]
-    v = x[:n]
-    worst = -np.inf
-    for j in range(x.shape[0]):
-        worst = max(worst, lo[j] - x[j], x[j] - hi[j])
-    for r in range(A.shape[0]):
-        s = 0.0
-        cbf = r0 <= r < r1
-        for j in range(x.shape[0]):
-            if not (cbf and j == scol):
-                s += A[r, j] * x[j]
-        if cbf and scol >= 0:
-            i = r - r0
-            gn = np.sqrt(gradient[i, 0] ** 2 + gradient[i, 1] ** 2 + gradient[i, 2] ** 2)
-            mg = 0.5 * dt * candidate_curvature(jac[i], support[i], dbar[i], gn, v, dt,
-                                                hess[i], grad_bound[i], dhdt_lip)
-            margin[i] = mg
-            s -= mg
-        elif cbf:
-            margin[r - r0] = 0.0
-        worst = max(worst, lower[r] - s, s - upper[r])
-    return worst
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -220,8 +189,8 @@ def _reference_rows(A, r0, scol, jac, gradient, support, dbar, dt, hess, grad_bo
         return
     for i in range(jac.shape[0]):
         gn = np.sqrt(gradient[i, 0] ** 2 + gradient[i, 1] ** 2 + gradient[i, 2] ** 2)
-        k = candidate_curvature(jac[i], support[i], dbar[i], gn, v_ref, dt, hess[i],
-                                grad_bound[i], dhdt_lip)
+        k = candidate_at(jac, i, support, dbar, gn, v_ref, dt, hess[i], grad_bound[i],
+                         dhdt_lip)
         A[r0 + i, scol] = min(A[r0 + i, scol], -0.5 * dt * k / s_ref)
 
 
@@ -305,6 +274,17 @@ class SampleCBF(Constraint):
             qp.A, qp.lower, qp.upper, qp.lo, qp.hi, x, row, row + self.secant.shape[0], scol,
             ctx.jacobians, ctx.gradient, self.support, self.dbar, self.dt or 0.0,
             *self._per_row(ctx), float(ctx.dhdt_lipschitz), margin))
+
+    def certify(self, ctx: FilterContext, qp: QPData, row: int, x: np.ndarray,
+                margin: np.ndarray, v_out: np.ndarray) -> float:
+        """:meth:`verify` in one compiled call that also writes ``v_out`` (n,) = x's v
+        clipped to the box; inf (``margin`` untouched) if x is not finite."""
+        scol = qp.layout.s if (qp.layout.speed and self.dt is not None) else -1
+        hess, grad = self._per_row(ctx)
+        return float(_certify(
+            qp.A, qp.lower, qp.upper, qp.lo, qp.hi, x, row, row + self.secant.shape[0], scol,
+            ctx.jacobians, ctx.gradient, self.support, self.dbar, self.dt or 0.0, hess, grad,
+            float(ctx.dhdt_lipschitz), margin, v_out))
 
     def _per_row(self, ctx: FilterContext) -> tuple[np.ndarray, np.ndarray]:
         """(M_h, L_h) per row (M,): ctx may hold scalars (global) or (M,) local bounds."""

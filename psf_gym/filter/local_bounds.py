@@ -9,8 +9,11 @@ owned by the field so that it lives exactly as long as one solve).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from psf_gym.errors import FilterError
 from psf_gym.field_bounds import BlockBounds
 
 
@@ -45,3 +48,41 @@ def local_field_bounds(psf, points: np.ndarray, radius: np.ndarray
     if wide.any():
         grad[wide], hess[wide] = psf.gradient_bound(), psf.hessian_bound()
     return grad, hess
+
+
+def uses_local_bounds(params, psf) -> bool:
+    """Whether a filter with ``params`` (FilterParams) takes per-sample local bounds of
+    ``psf``: with dt, without M_h/L_h overrides, for a field that supports them."""
+    return (params.dt is not None and params.hessian_bound is None
+            and params.gradient_bound is None and supports_local_bounds(psf))
+
+
+def global_bounds(params, psf) -> tuple[float, float, float]:
+    """Scalar (M_h [h/m²], L_h [h/m], L_t [h/(m s)]): the overrides in ``params``, else the
+    field's global bounds (L_h = inf and L_t = 0 when the field has none).
+
+    Raises:
+        FilterError: With dt set, no M_h override and a field without ``hessian_bound()``.
+    """
+    hess = params.hessian_bound
+    if hess is None and params.dt is not None:
+        fn = getattr(psf, "hessian_bound", None)
+        if fn is None:
+            raise FilterError("dt is set but the field has no hessian_bound(); pass "
+                              "hessian_bound=... to SafetyFilter")
+        hess = float(fn())
+    grad = params.gradient_bound
+    if grad is None:
+        fn = getattr(psf, "gradient_bound", None)
+        grad = float(fn()) if fn is not None else math.inf
+    return float(hess or 0.0), grad, dhdt_lipschitz(params, psf)
+
+
+def dhdt_lipschitz(params, psf) -> float:
+    """L_t [h/(m s)]: the override, else ``psf.dhdt_gradient_bound()`` (0 if absent or when
+    the rows ignore ∂h/∂t)."""
+    lip = params.dhdt_lipschitz
+    if lip is None:
+        fn = getattr(psf, "dhdt_gradient_bound", None)
+        lip = float(fn()) if (fn is not None and params.time_derivative != "ignore") else 0.0
+    return lip

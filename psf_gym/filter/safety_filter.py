@@ -12,6 +12,12 @@ coefficient exact at v_nom. Every returned velocity is certified with K_i at tha
 velocity (``SampleCBF.verify``); one that fails is re-solved with the rigorous secant
 coefficients, valid on the whole box, so the guarantee never rests on the linearisation.
 
+Hot path: for a :class:`~psf_gym.robot.RobotModel` and a :class:`~psf_gym.field.SafetyFunction`
+one compiled call (:mod:`psf_gym.filter.fused`) runs kinematics, field query, local bounds,
+row assembly and the exact check of v_nom, leaving bit-for-bit the QP that the constraint
+objects build stage by stage (``filter(..., reference=True)``, also taken for any other
+robot or field); the solve, the certification and the fallbacks below are shared.
+
 Fallbacks (``filter`` never raises on runtime data and never returns NaN):
 
 * NaN/inf in ``v_nominal``: it is replaced by zero and filtered (``nominal_valid`` False).
@@ -33,10 +39,9 @@ from __future__ import annotations
 import math
 import time
 
-import numba as nb
 import numpy as np
 
-from psf_gym.errors import FilterError, InvalidInputError
+from psf_gym.errors import InvalidInputError
 from psf_gym.filter.base import FilterContext, VariableLayout
 from psf_gym.filter.clf import EndEffectorCLF
 from psf_gym.filter.constraints import (
@@ -47,7 +52,13 @@ from psf_gym.filter.constraints import (
     VelocityLimit,
 )
 from psf_gym.filter.escape import VERIFY_TOL, escape
-from psf_gym.filter.local_bounds import local_field_bounds, supports_local_bounds
+from psf_gym.filter.fused import NOMINAL, NONFINITE, SOLVE, FusedStep, _prepare, outputs
+from psf_gym.filter.local_bounds import (
+    dhdt_lipschitz,
+    global_bounds,
+    local_field_bounds,
+    uses_local_bounds,
+)
 from psf_gym.filter.margin import joint_support, reach_all
 from psf_gym.filter.params import FilterParams, validate
 from psf_gym.filter.qp import QPBuilder
@@ -56,32 +67,6 @@ from psf_gym.filter.solvers import SolveStatus, make_solver
 
 ACTIVE_TOL = 1e-9
 _MODES = {"approaching": 0, "full": 1, "ignore": 2}
-
-
-@nb.njit(cache=True, fastmath=False)
-def _prepare(value, gradient, dhdt, r0, r1, mode, stale, h_out, dhdt_out):
-    """Copy h and the rows' ∂h/∂t of the movable block; False if any field output is non-finite."""
-    finite = True
-    approaching = False
-    for i in range(r0, r1):
-        d = dhdt[i]
-        if mode == 0:
-            d = min(d, 0.0)
-        elif mode == 2:
-            d = 0.0
-        h = value[i] + (stale * d if stale > 0.0 else 0.0)
-        g = gradient[i, 0] + gradient[i, 1] + gradient[i, 2]
-        finite = finite and np.isfinite(h) and np.isfinite(g) and np.isfinite(d)
-        approaching = approaching or d < 0.0
-        h_out[i - r0], dhdt_out[i - r0] = h, d
-    return finite, approaching
-
-
-@nb.njit(cache=True, fastmath=False)
-def _clip(x, lo, hi, out):
-    for j in range(out.shape[0]):
-        out[j] = min(max(x[j], lo[j]), hi[j])
-    return out
 
 
 class SafetyFilter:
@@ -179,61 +164,55 @@ class SafetyFilter:
         self._v_max = np.ascontiguousarray(np.abs(p.v_max), dtype=np.float64)
         self._mode = _MODES[p.time_derivative]
         self._best = None  # least-violating escape candidate of this call (see _line_search)
+        self._order_k = (np.zeros(0, dtype=np.int64) if self._order is None
+                         else self._order.astype(np.int64))
+        self._fused = FusedStep(self)
+
+    # The fused step holds views of this filter's buffers, which pickling would copy apart.
+    def __getstate__(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if k != "_fused"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._fused = FusedStep(self)
 
     # ------------------------------------------------------------------ helpers
     def _bounds(self, psf, pos, jac):
         """(M_h, L_h, L_t): per-sample local bounds (M,) over the reach of one hold period
         when the field exposes its coefficients and no override is given, else scalars."""
         p = self.params
-        if (p.dt is not None and p.hessian_bound is None and p.gradient_bound is None
-                and supports_local_bounds(psf)):
+        if uses_local_bounds(p, psf):
             reach = self._reach  # |y(τ) − y(0)| ≤ dt·Σ_j d̄_j v_max,j [m]
             reach_all(jac, self.cbf.support, self._v_max, p.dt, reach)
             grad, hess = local_field_bounds(psf, pos, reach)
-            return hess, grad, self._lipschitz(psf)
-        hess = p.hessian_bound
-        if hess is None and p.dt is not None:
-            fn = getattr(psf, "hessian_bound", None)
-            if fn is None:
-                raise FilterError("dt is set but the field has no hessian_bound(); pass "
-                                  "hessian_bound=... to SafetyFilter")
-            hess = float(fn())
-        grad = p.gradient_bound
-        if grad is None:
-            fn = getattr(psf, "gradient_bound", None)
-            grad = float(fn()) if fn is not None else math.inf
-        return float(hess or 0.0), grad, self._lipschitz(psf)
-
-    def _lipschitz(self, psf) -> float:
-        p = self.params
-        lip = p.dhdt_lipschitz
-        if lip is None:
-            fn = getattr(psf, "dhdt_gradient_bound", None)
-            lip = float(fn()) if (fn is not None and p.time_derivative != "ignore") else 0.0
-        return lip
+            return hess, grad, dhdt_lipschitz(p, psf)
+        return global_bounds(p, psf)
 
     def _result(self, v, status, h_all, margin, qp_time, t0, nominal_valid, clf_slack=0.0,
                 violation=0.0) -> FilterResult:
+        """Fresh result arrays in the caller's sample order (``h_all`` may be a buffer)."""
         N = self.params.num_samples
-        active = np.zeros(N, dtype=bool)
-        full = np.zeros(N)
         b = self._block
-        if margin is not None:
-            full[b] = margin
-            self.builder.report(v, self._rows, margin, ACTIVE_TOL, active[b])
-        h_min = float(h_all[b].min())
-        if self._order is not None:
-            h_all, active, full = h_all[self._order], active[self._order], full[self._order]
-        return FilterResult(v, status, h_min, h_all, active, qp_time, full, max(violation, 0.0),
+        if margin is None:  # no rows were built: nothing is active, no margin
+            h_min = float(h_all[b].min())
+            h, active, full = h_all.copy(), np.zeros(N, dtype=bool), np.zeros(N)
+            if self._order is not None:
+                h = h[self._order]
+        else:
+            h, active, full = np.empty(N), np.empty(N, dtype=bool), np.empty(N)
+            h_min = outputs(self.builder.qp.A, self.builder.qp.lower, v, self._rows.start,
+                            margin, ACTIVE_TOL, h_all, b.start, self._order_k, h, active, full)
+        return FilterResult(v, status, h_min, h, active, qp_time, full, max(violation, 0.0),
                             float(clf_slack), nominal_valid, time.perf_counter() - t0)
 
     def _certified(self, ctx, out, qp):
         """The solver's v if it is optimal, finite and certified with the exact margin."""
-        if out.status is not SolveStatus.OPTIMAL or not math.isfinite(float(out.x.sum())):
+        if out.status is not SolveStatus.OPTIMAL:
             return None
-        if self.cbf.verify(ctx, qp, self._rows.start, out.x, self._margin) > VERIFY_TOL:
+        v = np.empty(self.n)
+        if self.cbf.certify(ctx, qp, self._rows.start, out.x, self._margin, v) > VERIFY_TOL:
             return None
-        return _clip(out.x, qp.lo, qp.hi, np.empty(self.n))
+        return v
 
     def _fallback(self, ctx, v_nom, approaching: bool):
         """(v, status, solver time, clf slack) after an infeasible or failed QP."""
@@ -248,13 +227,14 @@ class SafetyFilter:
             x = out.x
             hard = max(float(np.max(qp.lo - x)), float(np.max(x - qp.hi)))
             if hard <= VERIFY_TOL:
-                v = _clip(x, qp.lo, qp.hi, np.empty(lay.n))
+                v = np.minimum(np.maximum(x[:lay.n], qp.lo[:lay.n]), qp.hi[:lay.n])
                 d = float(x[lay.delta]) if lay.clf else 0.0
                 return v, FilterStatus.RELAXED, out.time, d
         return self._zeros.copy(), FilterStatus.BRAKE, out.time, 0.0
 
     # ------------------------------------------------------------------ main entry
-    def filter(self, q, v_nominal, psf, t: float | None = None, ee_target=None) -> FilterResult:
+    def filter(self, q, v_nominal, psf, t: float | None = None, ee_target=None, *,
+               reference: bool = False) -> FilterResult:
         """Return the safe joint velocity for configuration ``q`` and command ``v_nominal``.
 
         Args:
@@ -264,6 +244,10 @@ class SafetyFilter:
             t: Current time [s]; if later than ``psf.t`` the field is extrapolated to it
                 with the rows' ∂h/∂t (never crediting receding obstacles by default).
             ee_target: (3,) end-effector target [m] for the CLF, or None.
+            reference: Build the QP stage by stage through the constraint objects instead
+                of the fused kernel (:mod:`psf_gym.filter.fused`); same result, slower.
+                For tests and debugging; calls the fused path does not cover (another
+                robot or field type, a CLF target) always take it.
 
         Returns:
             :class:`FilterResult`; ``v`` is finite and within the velocity limits.
@@ -278,25 +262,45 @@ class SafetyFilter:
         if q.shape != (n,) or v_nom.shape != (n,):
             raise InvalidInputError(f"q and v_nominal must have shape ({n},), got {q.shape} "
                                     f"and {v_nom.shape}")
-        nominal_valid = math.isfinite(float(v_nom.sum()))
+        # sum() of the Python floats: ~5x cheaper than ndarray.sum() at this size
+        nominal_valid = math.isfinite(sum(v_nom.tolist()))
         if not nominal_valid:
             v_nom = self._zeros
-        if not math.isfinite(float(q.sum())):
+        if not math.isfinite(sum(q.tolist())):
             N = self.params.num_samples
             return FilterResult(self._zeros.copy(), FilterStatus.INVALID_STATE, -math.inf,
                                 np.zeros(N), np.zeros(N, bool), 0.0, np.zeros(N), 0.0, 0.0,
                                 nominal_valid, time.perf_counter() - t0)
+        stale = 0.0 if t is None else float(t) - float(getattr(psf, "t", t))
+        fused = self._fused
+        outcome, ctx, was_fused = None, None, False
+        if not reference and fused.supports(psf, ee_target):
+            q, v_nom = np.ascontiguousarray(q), np.ascontiguousarray(v_nom)
+            outcome, approaching = fused.run(self, q, v_nom, psf, stale)
+            h_all, was_fused = fused.value, outcome <= NONFINITE
+            if outcome == SOLVE:
+                ctx = fused.context(self, q, v_nom)
+        if not was_fused:  # not fusable, or a case the kernel leaves out (UNSUPPORTED)
+            outcome, approaching, h_all, ctx = self._front(q, v_nom, psf, stale, ee_target)
+        if outcome == NONFINITE:
+            return self._result(self._zeros.copy(), FilterStatus.BRAKE,
+                                np.nan_to_num(h_all, nan=-math.inf), None, 0.0, t0, nominal_valid)
+        if outcome == NOMINAL:
+            return self._result(v_nom.copy(), FilterStatus.NOMINAL, h_all, self._margin, 0.0, t0,
+                                nominal_valid)
+        return self._solve(ctx, v_nom, approaching, h_all, t0, nominal_valid, was_fused)
+
+    def _front(self, q, v_nom, psf, stale, ee_target):
+        """The reference path up to the QP: (outcome, approaching, h (N,), ctx or None)."""
         pos, jac = self.robot.kinematics(q, self._kin_samples)
         fq = psf.query(pos)
         b = self._block
         h_all = fq.value
-        stale = 0.0 if t is None else float(t) - float(getattr(psf, "t", t))
         h, dhdt = self._h, self._dhdt
         finite, approaching = _prepare(h_all, fq.gradient, fq.dhdt, b.start, b.stop, self._mode,
                                        stale, h, dhdt)
         if not finite:
-            return self._result(self._zeros.copy(), FilterStatus.BRAKE,
-                                np.nan_to_num(h_all, nan=-math.inf), None, 0.0, t0, nominal_valid)
+            return NONFINITE, approaching, h_all, None
         grad, jac = fq.gradient[b], jac[b]
         if self.params.level > 0.0:
             h -= self.params.level
@@ -306,16 +310,28 @@ class SafetyFilter:
             ee = (self.robot.ee_position(q), self.robot.ee_jacobian(q),
                   np.asarray(ee_target, dtype=np.float64).reshape(3))
         ctx = FilterContext(q, h, grad, dhdt, jac, hess, gbound, lip, *ee, v_nom)
-        builder, cbf, r0 = self.builder, self.cbf, self._rows.start
-        qp = builder.build(ctx, v_nom)
-        margin = self._margin
-        if cbf.verify(ctx, qp, r0, builder.lift(v_nom), margin) <= 0.0:
-            return self._result(v_nom.copy(), FilterStatus.NOMINAL, h_all, margin, 0.0, t0,
-                                nominal_valid)
+        qp = self.builder.build(ctx, v_nom)
+        if self.cbf.verify(ctx, qp, self._rows.start, self.builder.lift(v_nom),
+                           self._margin) <= 0.0:
+            return NOMINAL, approaching, h_all, ctx
+        return SOLVE, approaching, h_all, ctx
+
+    def _solve(self, ctx, v_nom, approaching, h_all, t0, nominal_valid,
+               fused: bool = False) -> FilterResult:
+        """The QP (the builder's, filled for this call), its certification and fallbacks;
+        ``fused``: the fused step prepared this call (one compiled certify + result)."""
+        builder, cbf, r0, margin = self.builder, self.cbf, self._rows.start, self._margin
+        qp = builder.qp
         lay = builder.layout
         out = self.solver.solve(qp)
         qp_time = out.time
-        v = self._certified(ctx, out, qp)
+        if fused and out.status is SolveStatus.OPTIMAL:
+            d = float(out.x[lay.delta]) if lay.clf else 0.0
+            res = self._fused.finish(self, out.x, qp_time, d, t0, nominal_valid, VERIFY_TOL,
+                                     ACTIVE_TOL)
+            if res is not None:
+                return res
+        v = None if fused else self._certified(ctx, out, qp)
         if v is None and lay.speed and out.status is not SolveStatus.INFEASIBLE:
             # the rows exact at v_nom did not certify this v: the secant rows always do
             cbf.use_secant(qp, r0)

@@ -178,6 +178,28 @@ class RobotModel:
             raise RobotModelError("sample points contain NaN or inf")
         return pos, jacobian
 
+    def kernel_arguments(self, samples: SurfaceSamples) -> tuple:
+        """The constant arguments of :func:`~psf_gym.robot.kinematics.point_kinematics`
+        after ``q`` for ``samples`` (chain, frames, link (N,) int64, points (N, 3)), for
+        compiled callers that fuse the kinematics with later stages.
+
+        Raises:
+            RobotModelError: If the samples' link/points arrays are malformed.
+        """
+        c = self._chain
+        link = np.ascontiguousarray(samples.link, dtype=np.int64)
+        points = np.ascontiguousarray(samples.points, dtype=np.float64)
+        if points.ndim != 2 or points.shape[1] != 3 or link.shape != (points.shape[0],):
+            raise RobotModelError(
+                f"samples need link (N,) and points (N, 3), got {link.shape}, {points.shape}"
+            )
+        if link.size and (link.min() < 0 or link.max() >= len(self.link_names)):
+            raise RobotModelError(
+                f"sample link index out of range [0, {len(self.link_names)}) for {self.name}"
+            )
+        return (c.parent, c.rot0, c.pos0, c.axis, c.prismatic, c.idx_q, c.support,
+                self._joint, self._frame_rot, self._frame_pos, link, points)
+
     def positions(self, q: ArrayLike, samples: SurfaceSamples) -> np.ndarray:
         """World positions (N, 3) [m] of the samples at configuration q (n,)."""
         return self._run(q, samples.link, samples.points, False)[0]

@@ -1,0 +1,233 @@
+"""The fused hot path of ``SafetyFilter.filter`` against the stage-by-stage reference path.
+
+The fused kernel (:mod:`psf_gym.filter.fused`) must leave exactly the QP that the constraint
+objects build through ``QPBuilder`` (``reference=True``), so every result field must agree to
+round-off (in fact bitwise: the same compiled kernels run in the same order) on states near
+the obstacles of a real FR3 scene, across the filter's options, and the calls it leaves out
+must take the reference path.
+"""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import scipy.linalg
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from psf_gym.field import FieldQuery
+from psf_gym.filter import FilterStatus, SafetyFilter
+from psf_gym.filter.margin import kinematic_bounds
+from psf_gym.geometry import Box, Sphere
+from psf_gym.grid import VoxelGrid
+from psf_gym.pipeline import PSFPipeline
+from psf_gym.robot import fr3
+
+DT = 0.01
+SHAPES = (Box((0.55, 0.35, 0.3), (0.08, 0.08, 0.3)), Sphere((0.45, -0.35, 0.7), 0.1),
+          Box((-0.3, 0.5, 0.9), (0.1, 0.1, 0.05)))
+FIELDS = ("v", "h", "active", "margin")
+
+
+@pytest.fixture(scope="module")
+def scene():
+    robot = fr3()
+    samples = robot.sample_surface(0.1)
+    grid = VoxelGrid((-1, -1, 0), (1, 1, 2), (50, 50, 50))
+    pipe = PSFPipeline(grid, samples.coverage_radius, border=(True,) * 4 + (False, True))
+    pipe.build_from_shapes(SHAPES)
+    rng = np.random.default_rng(0)
+    states = []
+    while len(states) < 12:
+        q = np.clip(robot.q_home + rng.normal(size=robot.nq) * 0.5, robot.q_min, robot.q_max)
+        h = pipe.psf.query(robot.positions(q, samples)).value[samples.movable]
+        if 0.0 < h.min() <= 0.02:
+            v = rng.uniform(-1.0, 1.0, robot.nq) * robot.v_max
+            states.append((q, v))
+    return robot, samples, pipe.psf, states
+
+
+def _same(a, b):
+    """Every FilterResult field of a (fused) equals b's (reference) to 1e-12."""
+    assert a.status is b.status
+    for name in FIELDS:
+        np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-12,
+                                   err_msg=name)
+    for name in ("h_min", "violation", "clf_slack"):
+        assert getattr(a, name) == pytest.approx(getattr(b, name), abs=1e-12), name
+
+
+def _no_reference(monkeypatch):
+    """Make the reference front end fail, so that a call proves it took the fused path."""
+    def boom(*args, **kwargs):
+        raise AssertionError("the reference path ran")
+    monkeypatch.setattr(SafetyFilter, "_front", boom)
+
+
+def _qp_state(f):
+    qp, cbf = f.builder.qp, f.cbf
+    return [a.copy() for a in (qp.A, qp.blower, qp.bupper, qp.f, cbf.dbar, cbf.c, cbf.secant,
+                               cbf.nominal, f._h, f._dhdt)]
+
+
+def test_fused_rows_are_the_reference_rows(scene, monkeypatch):
+    robot, samples, psf, states = scene
+    fused, ref = SafetyFilter(robot, samples, dt=DT), SafetyFilter(robot, samples, dt=DT)
+    statuses = set()
+    for q, v in states:
+        for cmd in (v, 0.05 * v):  # adversarial (QP) and slow (mostly nominal) commands
+            b = ref.filter(q, cmd, psf, reference=True)
+            with monkeypatch.context() as m:
+                _no_reference(m)
+                a = fused.filter(q, cmd, psf)
+            _same(a, b)
+            statuses.add(a.status)
+            for x, y in zip(_qp_state(fused), _qp_state(ref), strict=True):
+                np.testing.assert_array_equal(x, y)
+    assert {FilterStatus.NOMINAL, FilterStatus.SOLVED} <= statuses
+
+
+OPTIONS = [
+    {},
+    {"dt": None},
+    {"time_derivative": "full"},
+    {"time_derivative": "ignore", "robustness": 0.01},
+    {"level": 0.002, "d2hdt2_bound": 0.5},
+    {"hessian_bound": 50.0, "gradient_bound": 2.0},  # global scalar bounds, broadcast
+    {"speed_floor": 1.0, "alpha": 50.0},
+    {"clf_gain": 2.0},  # CLF configured, no target in the call: still fused
+]
+
+
+@pytest.mark.parametrize("options", OPTIONS, ids=[str(o) for o in OPTIONS])
+def test_fused_matches_reference_for_every_option(scene, options):
+    robot, samples, psf, states = scene
+    kw = {"dt": DT, **options}
+    fused, ref = SafetyFilter(robot, samples, **kw), SafetyFilter(robot, samples, **kw)
+    for k, (q, v) in enumerate(states[:6]):
+        t = psf.t + 0.003 * k  # stale field: the rows extrapolate h with ∂h/∂t
+        _same(fused.filter(q, v, psf, t=t), ref.filter(q, v, psf, t=t, reference=True))
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), scale=st.floats(0.0, 1.0), speed=st.floats(0.0, 0.5))
+def test_fused_matches_reference_on_random_states(scene, seed, scale, speed):
+    robot, samples, psf, states = scene
+    rng = np.random.default_rng(seed)
+    q0, _ = states[seed % len(states)]
+    q = np.clip(q0 + rng.normal(size=robot.nq) * 0.05, robot.q_min, robot.q_max)
+    v = rng.uniform(-scale, scale, robot.nq) * robot.v_max
+    psf.boundary_speed = speed  # the query's moving-boundary worst case
+    try:
+        fused, ref = _filters(robot, samples)
+        _same(fused.filter(q, v, psf), ref.filter(q, v, psf, reference=True))
+    finally:
+        psf.boundary_speed = 0.0
+
+
+_CACHE = {}
+
+
+def _filters(robot, samples):
+    if "f" not in _CACHE:
+        _CACHE["f"] = SafetyFilter(robot, samples, dt=DT), SafetyFilter(robot, samples, dt=DT)
+    return _CACHE["f"]
+
+
+def test_non_contiguous_movable_block_is_reordered(scene, monkeypatch):
+    robot, samples, psf, states = scene
+    mov = np.roll(samples.movable, 5)
+    s2 = samples._replace(movable=mov)
+    fused, ref = SafetyFilter(robot, s2, dt=DT), SafetyFilter(robot, s2, dt=DT)
+    assert fused._order is not None
+    for q, v in states[:4]:
+        b = ref.filter(q, v, psf, reference=True)
+        with monkeypatch.context() as m:
+            _no_reference(m)
+            a = fused.filter(q, v, psf)
+        _same(a, b)
+        assert np.all(a.margin[~mov] == 0.0) and not a.active[~mov].any()
+
+
+class _Proxy:
+    """A field with only ``query``: the fused path cannot read its coefficients."""
+
+    def __init__(self, psf):
+        self._psf = psf
+
+    def query(self, points) -> FieldQuery:
+        return self._psf.query(points)
+
+    def hessian_bound(self):
+        return self._psf.hessian_bound()
+
+
+def test_unsupported_calls_take_the_reference_path(scene, monkeypatch):
+    robot, samples, psf, states = scene
+    q, v = states[0]
+    f = SafetyFilter(robot, samples, dt=DT, clf_gain=2.0)
+    calls = []
+    front = SafetyFilter._front
+    monkeypatch.setattr(SafetyFilter, "_front", lambda self, *a: calls.append(1) or front(self, *a))
+    f.filter(q, v, _Proxy(psf))
+    f.filter(q, v, psf, ee_target=robot.ee_position(q) + 0.1)
+    assert len(calls) == 2
+    f.filter(q, v, psf)
+    assert len(calls) == 2
+
+
+def test_wide_reach_boxes_fall_back_to_the_reference_path(scene, monkeypatch):
+    """dt = 1 s: every reach box covers more blocks than the cache serves; the fused kernel
+    hands the call to the reference path, which uses the global bounds there."""
+    robot, samples, psf, states = scene
+    q, v = states[1]
+    fused = SafetyFilter(robot, samples, dt=1.0, alpha=1.0)
+    ref = SafetyFilter(robot, samples, dt=1.0, alpha=1.0)
+    b = ref.filter(q, v, psf, reference=True)
+    calls = []
+    front = SafetyFilter._front
+    monkeypatch.setattr(SafetyFilter, "_front", lambda self, *a: calls.append(1) or front(self, *a))
+    _same(fused.filter(q, v, psf), b)
+    assert calls == [1]
+
+
+def test_non_finite_field_brakes_on_both_paths(scene):
+    robot, samples, psf, states = scene
+    q, v = states[2]
+    bad = pickle.loads(pickle.dumps(psf))
+    rate = bad.dhdt_field.copy()
+    rate[...] = -np.inf  # corrupt ∂h/∂t behind the field's back: the filter must brake
+    bad._rate = rate
+    a = SafetyFilter(robot, samples, dt=DT).filter(q, v, bad)
+    b = SafetyFilter(robot, samples, dt=DT).filter(q, v, bad, reference=True)
+    assert a.status is b.status is FilterStatus.BRAKE
+    assert np.all(a.v == 0.0)
+    _same(a, b)
+
+
+def test_pickled_filter_keeps_its_fused_buffers_linked(scene):
+    robot, samples, psf, states = scene
+    f = SafetyFilter(robot, samples, dt=DT)
+    clone = pickle.loads(pickle.dumps(f))
+    qp = clone.builder.qp
+    assert np.shares_memory(qp.lo, qp.blower) and np.shares_memory(qp.lower, qp.blower)
+    for q, v in states[:4]:
+        _same(clone.filter(q, v, psf), f.filter(q, v, psf, reference=True))
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 8), dt=st.floats(1e-3, 0.5))
+def test_grown_distances_are_the_matrix_exponential(seed, n, dt):
+    """d̄ = exp(B·dt)·d, (B x)_j = Σ_{k>j} v̄_k x_k on supported joints (margin docstring)."""
+    rng = np.random.default_rng(seed)
+    jac = rng.normal(size=(1, 3, n))
+    vb = rng.uniform(0.0, 3.0, n)
+    support = rng.uniform(size=(1, n)) > 0.3
+    dbar, _ = kinematic_bounds(jac, vb, dt, support)
+    s = support[0]
+    B = np.triu(np.ones((n, n)), 1) * vb[None, :] * s[:, None]
+    d = np.linalg.norm(jac[0], axis=0) * s
+    expected = scipy.linalg.expm(B * dt) @ d
+    np.testing.assert_allclose(dbar[0], expected, rtol=1e-12, atol=1e-15)

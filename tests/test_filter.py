@@ -586,6 +586,26 @@ def test_infeasible_with_approaching_obstacle_returns_least_violating_velocity()
     assert relax.filter(q, np.zeros(ARM.nq), PlaneField(**WALL)).status is FilterStatus.RELAXED
 
 
+def test_relaxed_fallback_outruns_an_approaching_obstacle_to_first_order():
+    # No certified velocity exists. The fallback must use the whole velocity box (not the
+    # 10% floor a zero command sizes) and beat braking on the continuous-time rows
+    # ∇hᵀJv + ∂h/∂t + αh: the margin-weighted least violation chose near-standstill here.
+    field = MovingPlane(0.5, **WALL)
+    q = _buried(field)
+    f = SafetyFilter(ARM, SAMPLES, alpha=20.0, dt=DT, v_max=1.0)
+    res = f.filter(q, np.zeros(ARM.nq), field)
+    assert res.status is FilterStatus.RELAXED and np.all(np.isfinite(res.v))
+    assert np.all(np.abs(res.v) <= 1.0 + 1e-12) and np.max(np.abs(res.v)) > 0.1 + 1e-6
+    y, J = ARM.kinematics(q, SAMPLES)
+    fq = field.query(y)
+
+    def worst_rate(v):
+        return float((np.einsum("na,nab,b->n", fq.gradient, J, v) + fq.dhdt
+                      + 20.0 * fq.value)[MOV].min())
+
+    assert worst_rate(res.v) > worst_rate(np.zeros(ARM.nq)) + 0.05
+
+
 def test_sample_below_zero_is_driven_back_when_possible():
     field = PlaneField(**WALL)
     q = _buried(field)

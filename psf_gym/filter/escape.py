@@ -39,7 +39,6 @@ def escape(f, ctx, v_nom):
     """
     box, base = f._box, f._box.fraction
     rows, spent = f._rows, 0.0
-    f._best = None
     out = v = None
     box.set_floor(1.0)
     try:
@@ -77,9 +76,8 @@ def line_search(f, ctx, qp, v_nom):
     is a damped least-squares solution of J_k d = ∇h_k/|∇h_k| for the
     :data:`ESCAPE_SAMPLES` most demanding rows, alone and stacked. λ runs over
     :data:`LINE_SEARCH_STEPS` [m/s of those samples]; the first v inside the box that
-    ``SampleCBF.verify`` certifies exactly is returned, else None. The least violating
-    candidate is kept in ``f._best`` as (v, violation, margin) for the
-    relaxed fallback.
+    ``SampleCBF.verify`` certifies exactly is returned, else None (and the filter's
+    relaxed fallback takes over).
     """
     rows, n = f._rows, f.n
     demand = qp.lower[rows] - qp.A[rows, :n] @ v_nom
@@ -102,8 +100,6 @@ def line_search(f, ctx, qp, v_nom):
                     break
                 viol = f.cbf.verify(ctx, qp, rows.start, f.builder.lift(v),
                                        f._margin)
-                if f._best is None or viol < f._best[1]:
-                    f._best = (v.copy(), viol, f._margin.copy())
                 if viol <= VERIFY_TOL:
                     return np.clip(v, lo, hi)
     return None

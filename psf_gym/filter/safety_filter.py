@@ -27,9 +27,11 @@ Fallbacks (``filter`` never raises on runtime data and never returns NaN):
   obstacle (∂h/∂t ≥ 0 everywhere), ``BRAKE``: a kinematic arm at v = 0 keeps every point where
   it is, so no h can decrease over the period — exactly safe, whereas any relaxed solution
   violates some row. If an obstacle approaches, braking lets it run into a standing arm, so
-  the least-violating velocity of the slack-relaxed QP (``RELAXED``: velocity and joint
-  limits hard, all CBF rows relaxed by one common slack σ ≥ 0 with a large penalty) is
-  returned instead; it violates no row by more than braking would. ``"brake"``/``"relax"``
+  the least-violating velocity of the slack-relaxed first-order QP (``RELAXED``: velocity and
+  joint limits hard over the full velocity box, the continuous-time CBF rows relaxed by one
+  common slack σ ≥ 0 with a large penalty; see ``_fallback``) is returned instead. It is not
+  certified for the sampled-data system; ``FilterResult.violation`` reports by how much its
+  certified rows are violated. ``"brake"``/``"relax"``
   force one policy. A sample with h ≤ 0 needs no special case: its row asks for ḣ ≥ −αh ≥ 0
   (recovery) and the QP, or the fallback above, handles it; ``FilterResult.unsafe`` flags it.
 """
@@ -163,7 +165,6 @@ class SafetyFilter:
         self._reach = np.zeros(M)
         self._v_max = np.ascontiguousarray(np.abs(p.v_max), dtype=np.float64)
         self._mode = _MODES[p.time_derivative]
-        self._best = None  # least-violating escape candidate of this call (see _line_search)
         self._order_k = (np.zeros(0, dtype=np.int64) if self._order is None
                          else self._order.astype(np.int64))
         self._fused = FusedStep(self)
@@ -215,15 +216,37 @@ class SafetyFilter:
         return v
 
     def _fallback(self, ctx, v_nom, approaching: bool):
-        """(v, status, solver time, clf slack) after an infeasible or failed QP."""
+        """(v, status, solver time, clf slack) after an infeasible or failed QP.
+
+        With an approaching obstacle the relaxed QP is the paper's continuous-time
+        MC-CBF-QP (rows ∇hᵀJv + ∂h/∂t ≥ −αh, no sampled-data margin) over the full velocity
+        box, every row relaxed by one common slack σ: the velocity that best outruns the
+        obstacle to first order. No certified velocity exists at this point, and a
+        least-violation measured with the margin (which grows ~quadratically with the
+        speed) prefers slow motion exactly when an obstacle closing in needs speed: in the
+        moving-obstacle suite that choice let the arm be cornered (2 of 144 episodes
+        collided, 29% of the steps relaxed); this one got out of the way (0 of 24 on the
+        same seeds, 14% relaxed; see ``benchmarks/safety_suite.py``).
+        """
         mode = self.params.fallback
         if mode == "brake" or (mode == "auto" and not approaching):
             return self._zeros.copy(), FilterStatus.BRAKE, 0.0, 0.0
-        qp = self.relaxed.build(ctx, v_nom)
-        self.cbf.use_secant(qp, self.relaxed.rows_of(self.cbf).start)
+        rows = self.relaxed.rows_of(self.cbf)
+        box = self._box
+        if approaching and box is not None:
+            floor = box.fraction
+            box.set_floor(1.0)
+            try:
+                qp = self.relaxed.build(ctx, v_nom)
+            finally:
+                box.set_floor(floor)
+            qp.A[rows, qp.layout.s] = 0.0  # first-order rows: no margin, s free in [0, 1]
+        else:
+            qp = self.relaxed.build(ctx, v_nom)
+            self.cbf.use_secant(qp, rows.start)
         out = self.relaxed_solver.solve(qp)
         lay = self.relaxed.layout
-        if out.status is SolveStatus.OPTIMAL and math.isfinite(float(out.x.sum())):
+        if out.status is SolveStatus.OPTIMAL and math.isfinite(sum(out.x.tolist())):
             x = out.x
             hard = max(float(np.max(qp.lo - x)), float(np.max(x - qp.hi)))
             if hard <= VERIFY_TOL:
@@ -349,9 +372,4 @@ class SafetyFilter:
                                 nominal_valid, d)
         v, status, t_fb, d = self._fallback(ctx, v_nom, approaching)
         viol = cbf.verify(ctx, qp, r0, builder.lift(v, d), margin)
-        best = self._best if approaching and lay.speed else None
-        if best is not None and best[1] < viol and status is FilterStatus.RELAXED:
-            # the escape search's least-violating velocity (full box) beats the relaxed QP's
-            v, viol = best[0], best[1]
-            margin[:] = best[2]
         return self._result(v, status, h_all, margin, qp_time + t_fb, t0, nominal_valid, d, viol)

@@ -83,3 +83,14 @@ def test_dynamic_scene_at_the_default_resolution():
            for c in DYNAMIC_ADVERSARIES]
     bad = [e for e in eps if e.collided]
     assert not bad, f"collisions with the filter on: {[e.as_dict() for e in bad]}"
+
+
+def test_dynamic_scene_where_the_arm_is_cornered():
+    # Scene seed 46: three spheres converge on the hand while the arm's ball follows; no
+    # certified velocity exists from the first step. The margin-weighted least-violating
+    # fallback crept away and was hit at step 140 (−0.059 m); the first-order full-box
+    # one gets out of the way.
+    ep = run_episode(DYNAMIC, "adversarial:still", filter_on=True, seed=46, max_steps=160,
+                     wrapper_kwargs={"resolution": RESOLUTION[DYNAMIC]})
+    assert not ep.collided, ep.as_dict()
+    assert ep.min_distance > 0.0 and ep.h_min > -0.03

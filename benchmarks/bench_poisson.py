@@ -1,15 +1,18 @@
 """Benchmark of psf_gym.poisson.solve on the default workspace with ~10 buffered obstacles.
 
 Scene: (-1, 1)^2 x (0, 2) m at 100^3 (``--grid 50`` for 50^3), 5 spheres + 5 boxes inflated by
-0.15 m, border cells not free. Figures (medians of many repeats, after compilation):
+0.15 m, border cells not free. Figures (medians of many repeats, after compilation; the
+multigrid variants are timed round-robin so that load drift hits them alike):
 
-* cold solve to 1e-6 relative residual: multigrid (split red-black layout on the finest level,
-  :mod:`psf_gym.poisson._split`) on the default threads ("auto": all cores while the machine is
-  otherwise idle) and on 1 thread, vs the previous natural-layout multigrid
-  (``multigrid.SPLIT_FINE = False``, same iteration) and red-black SOR (the paper's);
+* cold solve to 1e-6 relative residual: multigrid (mixed precision, :mod:`psf_gym.poisson.mixed`,
+  W-cycle on level 1, split red-black layout on the finest level) on the default threads
+  ("auto": all cores while the machine is otherwise idle) and on 1 thread, vs the same with
+  float64 cycles (``mixed.ENABLED = False``), vs float64 V-cycles on float64 coarse levels
+  (``COARSE_GAMMA = 1``, ``hierarchy.COARSE_DTYPE = float64``: the previous iteration), vs the
+  natural-layout float64 multigrid and red-black SOR (the paper's);
 * warm update to 1e-4 from the previous 1e-6 solution after ONE obstacle or ALL obstacles moved
   1 cm: the windowed local update (default path) vs the global warm multigrid
-  (``local.ENABLED = False``) vs warm red-black SOR;
+  (``local.ENABLED = False``), vs the same with float64 V-cycles, vs warm red-black SOR;
 * the torch backend on the CPU at <= 50^3 (and at full size on CUDA when available).
 
 Also printed: the per-kernel times of one V-cycle on the finest level, the bytes one cycle moves
@@ -22,11 +25,13 @@ from __future__ import annotations
 
 import argparse
 import time
+from contextlib import contextmanager
 
 import numpy as np
 
 from psf_gym import poisson
-from psf_gym.poisson import local, multigrid
+from psf_gym.poisson import hierarchy, local, multigrid
+from psf_gym.poisson import mixed as mixed_mod
 from psf_gym.poisson.hierarchy import get_hierarchy, invalidate_cache
 
 INFLATE = 0.15
@@ -98,6 +103,64 @@ def _fallback_occupancy(n: int, shapes) -> np.ndarray:
 _P10: dict[int, float] = {}
 
 
+_STORES: dict = {}
+"""Hierarchy caches per coarse-level dtype (the dtype is fixed when a hierarchy is built)."""
+
+
+@contextmanager
+def _config(mixed: bool = True, gamma: int | None = None, split: bool = True,
+            local_update: bool = True, threads: int | None = None, coarse=np.float32):
+    """Temporarily switch solver variants (the baselines of the same run)."""
+    saved = (mixed_mod.ENABLED, multigrid.COARSE_GAMMA, multigrid.SPLIT_FINE, local.ENABLED,
+             poisson._threads.thread_mode(), hierarchy.COARSE_DTYPE,
+             getattr(hierarchy._CACHE, "store", None))
+    mixed_mod.ENABLED, multigrid.SPLIT_FINE, local.ENABLED = mixed, split, local_update
+    if gamma is not None:
+        multigrid.COARSE_GAMMA = gamma
+    if threads is not None:
+        poisson.set_threads(threads)
+    if coarse is not hierarchy.COARSE_DTYPE:
+        _STORES.setdefault(hierarchy.COARSE_DTYPE, saved[6] or {})
+        hierarchy.COARSE_DTYPE = coarse
+        hierarchy._CACHE.store = _STORES.setdefault(coarse, {})
+    try:
+        yield
+    finally:
+        (mixed_mod.ENABLED, multigrid.COARSE_GAMMA, multigrid.SPLIT_FINE,
+         local.ENABLED) = saved[:4]
+        poisson.set_threads(saved[4])
+        hierarchy.COARSE_DTYPE = saved[5]
+        if saved[6] is not None:
+            hierarchy._CACHE.store = saved[6]
+
+
+def _interleaved(cases, repeats: int) -> dict:
+    """Time solver variants round-robin (one solve of each per round), so that the load drift
+    of a shared machine hits every variant alike and their ratios stay meaningful.
+
+    Args:
+        cases: (key, config kwargs of :func:`_config`, setup or None, solve kwargs) tuples;
+            ``setup`` None = rebuild the hierarchy before each solve.
+        repeats: Timed rounds (after one untimed warm-up round).
+
+    Returns:
+        key -> (median [ms], 10th percentile [ms], last PoissonResult).
+    """
+    times: dict = {c[0]: [] for c in cases}
+    outs: dict = {}
+    for rnd in range(repeats + 1):
+        for key, cfg, setup, kw in cases:
+            with _config(**cfg):
+                (setup or invalidate_cache)()
+                t = time.perf_counter()
+                outs[key] = poisson.solve(**kw)
+                dt = time.perf_counter() - t
+            if rnd:
+                times[key].append(dt)
+    return {k: (1e3 * float(np.median(v)), 1e3 * float(np.percentile(v, 10)), outs[k])
+            for k, v in times.items()}
+
+
 def _median_ms(fn, repeats: int, setup=None) -> tuple[float, object]:
     """Median wall time [ms] of ``fn`` after one warm-up call (its 10th percentile, the
     uncontended time on a shared machine, goes to ``_P10[id(fn)]``)."""
@@ -122,27 +185,44 @@ def _kernel_profile(free: np.ndarray, spacing: float, repeats: int) -> dict:
 
     hier = get_hierarchy(free.shape)
     hier.build(free, spacing)
-    fine, coarse = hier.split_fine(), hier.levels[1]
-    levels = [fine, *hier.levels[1:]]
+    coarse = hier.levels[1]
     out: dict = {}
     with poisson._threads.kernel_threads():
         out["kernel_threads"] = numba.get_num_threads()
-        cases = {
-            "sweeps_x2": lambda: fine.sweep(fine.dummy, -1.0, True, 1.15, 2),
-            "residual_restrict": lambda: fine.restrict_residual(fine.dummy, -1.0, True, coarse),
-            "prolong": lambda: fine.add_prolonged(coarse),
-            "coarse_correction": lambda: multigrid._correction_cycle(levels, 1, 1.15),
-        }
-        for key, fn in cases.items():
-            out[f"kernel_{key}_ms"] = _median_ms(fn, repeats, setup=lambda: None)[0]
-        a = np.ones(fine.x.size)
+        # The float32 level is the hot path of the (mixed-precision) default; float64 the
+        # baseline of the same run.
+        kernels: dict = {}
+        for tag, fine in (("", hier.split_twin(0)), ("64", hier.split_fine())):
+            levels = [fine, *hier.levels[1:]]
+            cases = {
+                "sweeps_x2": lambda f=fine: f.sweep(f.dummy, -1.0, True, 1.15, 2),
+                "residual_restrict": lambda f=fine: f.restrict_residual(f.dummy, -1.0, True,
+                                                                        coarse),
+                "prolong": lambda f=fine: f.add_prolonged(coarse),
+            }
+            if not tag:
+                cases["coarse_correction"] = (
+                    lambda lv=levels: multigrid._correction_cycle(lv, 1, 1.15))
+            for key, fn in cases.items():
+                kernels[f"kernel{tag}_{key}_ms"] = fn
+        for fn in kernels.values():
+            fn()  # compile
+        times: dict = {k: [] for k in kernels}
+        for _ in range(repeats):  # round-robin, as _interleaved
+            for key, fn in kernels.items():
+                t = time.perf_counter()
+                fn()
+                times[key].append(time.perf_counter() - t)
+        out.update({k: 1e3 * float(np.median(v)) for k, v in times.items()})
+        a = np.ones(hier.split_fine().x.size)
         b = np.empty_like(a)
         copy_ms = _median_ms(lambda: np.copyto(b, a), repeats, setup=lambda: None)[0]
     out["copy_bandwidth_gbs"] = 2 * a.nbytes / (copy_ms * 1e-3) / 1e9
     # Finest level per cycle: restriction reads x + m; prolongation reads/writes x + m; the
     # fused double sweep reads/writes x + m; coarse levels add ~1/7 (geometric series of 1/8).
-    per_cell = (8 + 1) + (16 + 1) + (16 + 1)
-    out["cycle_bytes_mb"] = per_cell * fine.x.size * (1 + 1 / 7) / 1e6
+    w = hier.split_twin(0).x.itemsize
+    per_cell = (w + 1) + (2 * w + 1) + (2 * w + 1)
+    out["cycle_bytes_mb"] = per_cell * a.size * (1 + 1 / 7) / 1e6
     return out
 
 
@@ -179,30 +259,31 @@ def main(grid: int = 100, repeats: int = 21, threads: int | str | None = None) -
         # The dynamic-scene loop: the cached mask is that of the step before the move.
         poisson.solve(free0, spacing, tol=1e-6, initial=ref.h)
 
-    run("cold_multigrid", free=free0, spacing=spacing, tol=1e-6)
-    mode = poisson._threads.thread_mode()
-    poisson.set_threads(1)
-    try:
-        run("cold_multigrid_1thread", free=free0, spacing=spacing, tol=1e-6)
-    finally:
-        poisson.set_threads(mode)
-    multigrid.SPLIT_FINE = False
-    try:
-        run("cold_multigrid_natural", free=free0, spacing=spacing, tol=1e-6)
-    finally:
-        multigrid.SPLIT_FINE = True
+    def record(group):
+        for key, (ms, p10, out) in _interleaved(group, repeats).items():
+            res[key + "_ms"], res[key + "_p10_ms"] = ms, p10
+            res[key + "_iterations"], res[key + "_residual"] = out.iterations, out.residual
+
+    cold = {"free": free0, "spacing": spacing, "tol": 1e-6}
+    record([("cold_multigrid", {}, None, cold),
+            ("cold_multigrid_1thread", {"threads": 1}, None, cold),
+            ("cold_multigrid_float64", {"mixed": False}, None, cold),
+            ("cold_multigrid_vcycle64", {"mixed": False, "gamma": 1, "coarse": np.float64},
+             None, cold),
+            ("cold_multigrid_natural", {"mixed": False, "split": False}, None, cold)])
     run("cold_sor", slow, free=free0, spacing=spacing, tol=1e-6, method="sor")
     for key, free1 in moves.items():
         warm = {"free": free1, "spacing": spacing, "tol": 1e-4, "initial": ref.h}
-        run(f"warm_local_{key}", setup=previous_state, **warm)
-        local.ENABLED = False
-        try:
-            run(f"warm_global_{key}", **warm)
-        finally:
-            local.ENABLED = True
+        record([(f"warm_local_{key}", {}, previous_state, warm),
+                (f"warm_global_{key}", {"local_update": False}, None, warm),
+                (f"warm_global_vcycle64_{key}",
+                 {"local_update": False, "mixed": False, "gamma": 1, "coarse": np.float64},
+                 None, warm)])
         res[f"local_speedup_vs_global_{key}"] = (res[f"warm_global_{key}_ms"]
                                                  / res[f"warm_local_{key}_ms"])
         res[f"local_speedup_vs_cold_sor_{key}"] = res["cold_sor_ms"] / res[f"warm_local_{key}_ms"]
+        res[f"warm_speedup_vs_vcycle64_{key}"] = (res[f"warm_global_vcycle64_{key}_ms"]
+                                                  / res[f"warm_local_{key}_ms"])
     run("warm_sor_all", slow, free=moves["all"], spacing=spacing, tol=1e-4, initial=ref.h,
         method="sor")
     # torch's whole-grid red-black SOR is a GPU method: on the CPU it is timed at <= 50^3.
@@ -222,6 +303,9 @@ def main(grid: int = 100, repeats: int = 21, threads: int | str | None = None) -
         pass
     res["cold_speedup_vs_sor"] = res["cold_sor_ms"] / res["cold_multigrid_ms"]
     res["cold_speedup_vs_natural"] = res["cold_multigrid_natural_ms"] / res["cold_multigrid_ms"]
+    res["cold_speedup_vs_float64"] = res["cold_multigrid_float64_ms"] / res["cold_multigrid_ms"]
+    res["cold_speedup_vs_vcycle64"] = (res["cold_multigrid_vcycle64_ms"]
+                                       / res["cold_multigrid_ms"])
     res.update(_kernel_profile(free0, spacing, repeats))
     _print(res, repeats)
     return res
@@ -247,13 +331,19 @@ def _print(res: dict, repeats: int) -> None:
               f"{res[key + '_iterations']:>7d}{res[key + '_residual']:>10.1e}")
     print(f"load average (1, 5, 15 min; runnable/total): {_load()}")
     print(f"cold: multigrid is {res['cold_speedup_vs_sor']:.1f}x faster than red-black SOR, "
-          f"{res['cold_speedup_vs_natural']:.2f}x faster than the natural-layout multigrid")
+          f"{res['cold_speedup_vs_natural']:.2f}x faster than the natural-layout multigrid, "
+          f"{res['cold_speedup_vs_float64']:.2f}x than its float64 cycles, "
+          f"{res['cold_speedup_vs_vcycle64']:.2f}x than float64 V-cycles")
     for key in ("one", "all"):
-        print(f"warm, {key} moved: local update {res[f'local_speedup_vs_global_{key}']:.2f}x vs "
-              f"global warm multigrid, {res[f'local_speedup_vs_cold_sor_{key}']:.1f}x vs cold SOR")
+        print(f"warm, {key} moved: default {res[f'local_speedup_vs_global_{key}']:.2f}x vs "
+              f"global warm multigrid, {res[f'warm_speedup_vs_vcycle64_{key}']:.2f}x vs float64 "
+              f"V-cycles, {res[f'local_speedup_vs_cold_sor_{key}']:.1f}x vs cold SOR")
     kernels = {k[7:-3]: v for k, v in res.items() if k.startswith("kernel_") and k.endswith("_ms")}
-    print(f"finest-level kernels of one cycle ({res['kernel_threads']} thread(s), median ms): "
-          + ", ".join(f"{k} {v:.2f}" for k, v in kernels.items()))
+    k64 = {k[9:-3]: v for k, v in res.items() if k.startswith("kernel64_") and k.endswith("_ms")}
+    print(f"kernels of one cycle ({res['kernel_threads']} thread(s), median ms), float32 finest "
+          "level: " + ", ".join(f"{k} {v:.2f}" for k, v in kernels.items()))
+    print("  same kernels on the float64 finest level: "
+          + ", ".join(f"{k} {v:.2f}" for k, v in k64.items()))
     cyc = sum(kernels.values())
     print(f"one cycle moves ~{res['cycle_bytes_mb']:.0f} MB; copy bandwidth "
           f"{res['copy_bandwidth_gbs']:.1f} GB/s -> bandwidth floor "

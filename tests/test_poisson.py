@@ -309,11 +309,19 @@ def check_warm(out, free, s, ref, tol):
 
 
 @pytest.mark.parametrize("tol", [1e-4, 1e-2])
-def test_local_update_matches_full_solve(local_spy, tol):
+def test_local_update_matches_full_solve(local_spy, tol, monkeypatch):
+    from psf_gym.poisson import local
+
     free0, s = two_spheres()
     free1, _ = two_spheres(shift=0.5 / 56)
     prev = solve(free0, s, tol=1e-8)
     ref = solve(free1, s, tol=1e-10).h  # cold: full multigrid, no warm state used
+    if tol < local.MIN_TOL:
+        solve(free0, s, initial=prev.h, tol=1e-8)
+        local_spy.clear()
+        check_warm(solve(free1, s, initial=prev.h, tol=tol), free1, s, ref, tol)
+        assert local_spy == [None]  # by default too tight for the windows: global cycles
+        monkeypatch.setattr(local, "MIN_TOL", 0.0)  # still exercise windows + fallback
     solve(free0, s, initial=prev.h, tol=1e-8)  # cached mask = free0 again
     local_spy.clear()
     out = solve(free1, s, initial=prev.h, tol=tol)
@@ -323,7 +331,12 @@ def test_local_update_matches_full_solve(local_spy, tol):
         assert local_spy[0].done and out.iterations == local_spy[0].iterations
 
 
-def test_local_update_blocked_cells_zeroed_and_nonnegative():
+@pytest.mark.parametrize("windows_at_any_tol", [False, True])
+def test_local_update_blocked_cells_zeroed_and_nonnegative(windows_at_any_tol, monkeypatch):
+    from psf_gym.poisson import local
+
+    if windows_at_any_tol:
+        monkeypatch.setattr(local, "MIN_TOL", 0.0)
     free0, s = two_spheres()
     prev = solve(free0, s, tol=1e-8)
     free1 = free0.copy()
@@ -344,7 +357,12 @@ def test_local_update_falls_back_for_large_change(local_spy):
     check_warm(out, free1, s, ref, 1e-6)
 
 
-def test_local_update_sequence_of_moves():
+@pytest.mark.parametrize("windows_at_any_tol", [False, True])
+def test_local_update_sequence_of_moves(windows_at_any_tol, monkeypatch):
+    from psf_gym.poisson import local
+
+    if windows_at_any_tol:
+        monkeypatch.setattr(local, "MIN_TOL", 0.0)
     n = 48
     free, s = two_spheres(n)
     h = solve(free, s, tol=1e-6).h
@@ -527,9 +545,10 @@ def test_thread_auto_mode(monkeypatch):
 
 @pytest.mark.parametrize("forcing", ["const", "array"])
 def test_split_and_natural_fine_level_solve_alike(monkeypatch, forcing):
-    """The split-layout finest level changes the loops, not the iteration."""
-    from psf_gym.poisson import multigrid
+    """The split-layout finest level changes the loops, not the iteration (float64 cycles)."""
+    from psf_gym.poisson import mixed, multigrid
 
+    monkeypatch.setattr(mixed, "ENABLED", False)  # mixed precision: tests/test_poisson_mixed.py
     free0, s = scene(26)
     free1, _ = scene(26, offset=0.5 / 26)
     f = -1.0 if forcing == "const" else -1.0 - np.random.default_rng(0).random(free0.shape)

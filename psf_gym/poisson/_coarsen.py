@@ -166,7 +166,8 @@ def extrapolate_into_blocked(x, m, th):
     zero at the boundary distance θ the coarse operator uses), so the trilinear prolongation
     sees the same boundary as the coarse solve. Callers re-zero ``x`` before the level is
     relaxed again. (Only blocked cells are written and only free ones read: planes are
-    independent.)
+    independent.) The cycles use the precomputed sparse twin (:mod:`._extrap`); this dense
+    scan is its reference.
     """
     for ii in prange(x.shape[0]):
         _extrapolate_plane(x, m, th, np.int64(ii))  # prange indices are unsigned: keep signed
@@ -218,8 +219,3 @@ def _free_neighbours(mc, i, j, k):
     # i, j, k is an interior cell, so its 6 neighbours are inside the padded array
     return (mc[i - 1, j, k] + mc[i + 1, j, k] + mc[i, j - 1, k] + mc[i, j + 1, k]
             + mc[i, j, k - 1] + mc[i, j, k + 1])
-
-
-def extrapolate(x, m, th, parallel: bool) -> None:
-    """:func:`extrapolate_into_blocked` on a level: parallel only on large levels."""
-    (extrapolate_into_blocked if parallel else extrapolate_into_blocked_ser)(x, m, th)

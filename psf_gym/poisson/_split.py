@@ -15,15 +15,17 @@ sees ``E[i, j, p - 1]`` and ``E[i, j, p]``. One colour of a row is exactly one o
 so a half sweep relaxes one contiguous half-row per row (in place, no read-after-write
 hazard), the residual/restriction pairs ``E[q]`` with ``O[q + 1]`` (the two k-children of coarse
 cell q) and the prolongation writes whole half-rows. The arithmetic per cell is the same as in
-``_stencil`` (same colour order, same formulas), only the loops differ.
+``_stencil`` (same colour order, same formulas), only the loops differ. The same kernels run on
+float32 storage (the mixed-precision solver, :mod:`.mixed`): the scalars ``c6`` (= 6) and
+``c16`` (= 1/6) and those that :class:`~.split_level.SplitFine` passes come in the storage type,
+so a float32 level does float32 SIMD arithmetic (8 lanes) and a float64 one is bitwise as
+before; only the squared-norm and restriction accumulators are always float64.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
-
-_SIXTH = 1.0 / 6.0
 
 
 def split_shape(shape: tuple[int, int, int]) -> tuple[int, int, int, int]:
@@ -33,7 +35,7 @@ def split_shape(shape: tuple[int, int, int]) -> tuple[int, int, int, int]:
 
 
 @njit(inline="always", fastmath=False)
-def _relax_row(x, m, b, bc, const, s2, omega, i, j, par):
+def _relax_row(x, m, b, bc, const, s2, omega, c16, i, j, par):
     # par = 0: relax the E half of row (i, j); par = 1: the O half (see module docstring).
     # Separate loops for constant / array right-hand sides: a select in the loop blocks SIMD.
     src = 1 - par
@@ -44,28 +46,28 @@ def _relax_row(x, m, b, bc, const, s2, omega, i, j, par):
         for q in range(lo, hi):
             g = (x[par, i - 1, j, q] + x[par, i + 1, j, q] + x[par, i, j - 1, q]
                  + x[par, i, j + 1, q] + x[src, i, j, q - par] + x[src, i, j, q + 1 - par]
-                 - srhs) * _SIXTH
+                 - srhs) * c16
             v = x[par, i, j, q]
             x[par, i, j, q] = v + (omega * m[par, i, j, q]) * (g - v)
     else:
         for q in range(lo, hi):
             g = (x[par, i - 1, j, q] + x[par, i + 1, j, q] + x[par, i, j - 1, q]
                  + x[par, i, j + 1, q] + x[src, i, j, q - par] + x[src, i, j, q + 1 - par]
-                 - s2 * b[par, i, j, q]) * _SIXTH
+                 - s2 * b[par, i, j, q]) * c16
             v = x[par, i, j, q]
             x[par, i, j, q] = v + (omega * m[par, i, j, q]) * (g - v)
 
 
 @njit(inline="always", fastmath=False)
-def _relax_plane(x, m, b, bc, const, s2, omega, i, color):
+def _relax_plane(x, m, b, bc, const, s2, omega, c16, i, color):
     # Colour c relaxes padded k = c + i + j (mod 2); E holds odd padded k, O even ones.
     for j in range(1, x.shape[2] - 1):
         par = 1 - ((color + i + j) & 1)
-        _relax_row(x, m, b, bc, const, s2, omega, i, j, par)
+        _relax_row(x, m, b, bc, const, s2, omega, c16, i, j, par)
 
 
 @njit(parallel=True, cache=True, fastmath=False)
-def sweep_par(x, m, b, bc, const, s2, omega):
+def sweep_par(x, m, b, bc, const, s2, omega, c16):
     """One red-black SOR sweep in place (red, then black), planes in parallel.
 
     Args:
@@ -76,15 +78,16 @@ def sweep_par(x, m, b, bc, const, s2, omega):
         const: Whether the right-hand side is ``bc``.
         s2: Squared spacing [m^2].
         omega: Relaxation factor in (0, 2).
+        c16: 1/6 in the storage type.
     """
     n0 = x.shape[1] - 2
     for color in range(2):
         for i in prange(1, n0 + 1):
-            _relax_plane(x, m, b, bc, const, s2, omega, i, color)
+            _relax_plane(x, m, b, bc, const, s2, omega, c16, i, color)
 
 
 @njit(cache=True, fastmath=False)
-def sweep_ser(x, m, b, bc, const, s2, omega, sweeps):
+def sweep_ser(x, m, b, bc, const, s2, omega, c16, sweeps):
     """``sweeps`` serial sweeps of :func:`sweep_par`, fused into one pass through memory.
 
     Wavefront order: half sweep h (0 = red of sweep 1, 1 = black of sweep 1, ...) relaxes
@@ -99,11 +102,11 @@ def sweep_ser(x, m, b, bc, const, s2, omega, sweeps):
         for hs in range(halves):
             ip = i - hs
             if 1 <= ip <= n0:
-                _relax_plane(x, m, b, bc, const, s2, omega, ip, hs & 1)
+                _relax_plane(x, m, b, bc, const, s2, omega, c16, ip, hs & 1)
 
 
 @njit(inline="always", fastmath=False)
-def _accumulate_rows(x, m, b, bc, const, inv_s2, i, j, pair, sq):
+def _accumulate_rows(x, m, b, bc, const, inv_s2, c6, i, j, pair, sq):
     # pair[q] += residual of E[q] + residual of O[q + 1] (the k-children of coarse unpadded
     # cell q); sq[q] += their squares. Elementwise accumulators keep the loop vectorizable
     # without reassociating any sum. Blocked and ghost cells contribute 0. The constant and
@@ -113,10 +116,10 @@ def _accumulate_rows(x, m, b, bc, const, inv_s2, i, j, pair, sq):
             p = q + 1
             lap_e = (x[0, i - 1, j, q] + x[0, i + 1, j, q] + x[0, i, j - 1, q]
                      + x[0, i, j + 1, q] + x[1, i, j, q] + x[1, i, j, p]
-                     - 6.0 * x[0, i, j, q]) * inv_s2
+                     - c6 * x[0, i, j, q]) * inv_s2
             lap_o = (x[1, i - 1, j, p] + x[1, i + 1, j, p] + x[1, i, j - 1, p]
                      + x[1, i, j + 1, p] + x[0, i, j, q] + x[0, i, j, p]
-                     - 6.0 * x[1, i, j, p]) * inv_s2
+                     - c6 * x[1, i, j, p]) * inv_s2
             re = m[0, i, j, q] * (bc - lap_e)
             ro = m[1, i, j, p] * (bc - lap_o)
             pair[q] += re + ro
@@ -126,10 +129,10 @@ def _accumulate_rows(x, m, b, bc, const, inv_s2, i, j, pair, sq):
             p = q + 1
             lap_e = (x[0, i - 1, j, q] + x[0, i + 1, j, q] + x[0, i, j - 1, q]
                      + x[0, i, j + 1, q] + x[1, i, j, q] + x[1, i, j, p]
-                     - 6.0 * x[0, i, j, q]) * inv_s2
+                     - c6 * x[0, i, j, q]) * inv_s2
             lap_o = (x[1, i - 1, j, p] + x[1, i + 1, j, p] + x[1, i, j - 1, p]
                      + x[1, i, j + 1, p] + x[0, i, j, q] + x[0, i, j, p]
-                     - 6.0 * x[1, i, j, p]) * inv_s2
+                     - c6 * x[1, i, j, p]) * inv_s2
             re = m[0, i, j, q] * (b[0, i, j, q] - lap_e)
             ro = m[1, i, j, p] * (b[1, i, j, p] - lap_o)
             pair[q] += re + ro
@@ -137,7 +140,7 @@ def _accumulate_rows(x, m, b, bc, const, inv_s2, i, j, pair, sq):
 
 
 @njit(inline="always", fastmath=False)
-def _restrict_plane(x, m, b, bc, const, inv_s2, rc, ci):
+def _restrict_plane(x, m, b, bc, const, inv_s2, c6, rc, ci):
     nf0 = x.shape[1] - 2
     nf1 = x.shape[2] - 2
     nh = x.shape[3] - 1
@@ -153,7 +156,7 @@ def _restrict_plane(x, m, b, bc, const, inv_s2, rc, ci):
                 j = 2 * cj - 1 + dj
                 if j > nf1:
                     continue
-                _accumulate_rows(x, m, b, bc, const, inv_s2, i, j, pair, sq)
+                _accumulate_rows(x, m, b, bc, const, inv_s2, c6, i, j, pair, sq)
         for q in range(nh):
             rc[ci, cj, q + 1] = 0.125 * pair[q]
     acc = 0.0
@@ -163,7 +166,7 @@ def _restrict_plane(x, m, b, bc, const, inv_s2, rc, ci):
 
 
 @njit(parallel=True, cache=True, fastmath=False)
-def residual_restrict_par(x, m, b, bc, const, inv_s2, rc):
+def residual_restrict_par(x, m, b, bc, const, inv_s2, c6, rc):
     """Fused residual ``b - A x`` + 8-child mean into the coarse (natural layout) ``rc``.
 
     Returns:
@@ -171,21 +174,21 @@ def residual_restrict_par(x, m, b, bc, const, inv_s2, rc):
     """
     acc = 0.0
     for ci in prange(1, rc.shape[0] - 1):
-        acc += _restrict_plane(x, m, b, bc, const, inv_s2, rc, ci)
+        acc += _restrict_plane(x, m, b, bc, const, inv_s2, c6, rc, ci)
     return acc
 
 
 @njit(cache=True, fastmath=False)
-def residual_restrict_ser(x, m, b, bc, const, inv_s2, rc):
+def residual_restrict_ser(x, m, b, bc, const, inv_s2, c6, rc):
     """Serial twin of :func:`residual_restrict_par`."""
     acc = 0.0
     for ci in range(1, rc.shape[0] - 1):
-        acc += _restrict_plane(x, m, b, bc, const, inv_s2, rc, ci)
+        acc += _restrict_plane(x, m, b, bc, const, inv_s2, c6, rc, ci)
     return acc
 
 
 @njit(cache=True, fastmath=False)
-def residual_norm2(x, m, b, bc, const, inv_s2):
+def residual_norm2(x, m, b, bc, const, inv_s2, c6):
     """Squared 2-norm of ``b - A x`` over the free cells (single-level grids: tiny, serial)."""
     nh = x.shape[3] - 1
     acc = 0.0
@@ -193,14 +196,14 @@ def residual_norm2(x, m, b, bc, const, inv_s2):
         pair = np.empty(nh)
         sq = np.zeros(nh)
         for j in range(1, x.shape[2] - 1):
-            _accumulate_rows(x, m, b, bc, const, inv_s2, i, j, pair, sq)
+            _accumulate_rows(x, m, b, bc, const, inv_s2, c6, i, j, pair, sq)
         for q in range(nh):
             acc += sq[q]
     return acc
 
 
 @njit(inline="always", fastmath=False)
-def _prolong_plane(x, m, ec, i):
+def _prolong_plane(x, m, ec, i, assign):
     # Cell-centred trilinear weights 3/4, 1/4 per axis, as in ``_stencil``: E[q] (k = 2q) is the
     # lower child of coarse padded q + 1 (far parent q); O[p] (k = 2p - 1) the upper child of p.
     ci = (i + 1) // 2
@@ -215,6 +218,12 @@ def _prolong_plane(x, m, ec, i):
             row[q] = 0.75 * (0.75 * ec[ci, cj, q] + 0.25 * ec[ci, nj, q]) + 0.25 * (
                 0.75 * ec[ni, cj, q] + 0.25 * ec[ni, nj, q]
             )
+        if assign:  # x = P ec: a correction solve's first step from e = 0, no zeroing pass
+            for q in range(nh):
+                x[0, i, j, q] = m[0, i, j, q] * (0.75 * row[q + 1] + 0.25 * row[q])
+            for p in range(1, nh + 1):
+                x[1, i, j, p] = m[1, i, j, p] * (0.75 * row[p] + 0.25 * row[p + 1])
+            continue
         for q in range(nh):
             x[0, i, j, q] += m[0, i, j, q] * (0.75 * row[q + 1] + 0.25 * row[q])
         for p in range(1, nh + 1):
@@ -222,14 +231,45 @@ def _prolong_plane(x, m, ec, i):
 
 
 @njit(parallel=True, cache=True, fastmath=False)
-def prolong_add_par(x, m, ec):
-    """``x += P ec`` on free fine cells (trilinear, cell-centred; ``ec`` natural layout)."""
+def prolong_add_par(x, m, ec, assign):
+    """``x += P ec`` (``assign``: ``x = P ec``) on free fine cells (trilinear, cell-centred;
+    ``ec`` natural layout); blocked and ghost entries are left at / set to 0."""
     for i in prange(1, x.shape[1] - 1):
-        _prolong_plane(x, m, ec, i)
+        _prolong_plane(x, m, ec, i, assign)
 
 
 @njit(cache=True, fastmath=False)
-def prolong_add_ser(x, m, ec):
+def prolong_add_ser(x, m, ec, assign):
     """Serial twin of :func:`prolong_add_par`."""
     for i in range(1, x.shape[1] - 1):
-        _prolong_plane(x, m, ec, i)
+        _prolong_plane(x, m, ec, i, assign)
+
+
+@njit(inline="always", fastmath=False)
+def _store_row(h, x, i, j):
+    n2 = h.shape[2]
+    for q in range(x.shape[3] - 1):
+        h[i - 1, j - 1, 2 * q] = x[0, i, j, q]
+        if 2 * q + 1 < n2:
+            h[i - 1, j - 1, 2 * q + 1] = x[1, i, j, q + 1]
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def residual_store_par(x, m, bc, inv_s2, c6, h):
+    """Squared residual norm (constant rhs ``bc``, as :func:`residual_restrict_par` computes
+    it) fused with the copy of ``x`` into ``h`` (n0, n1, n2), natural layout.
+
+    One pass instead of a restriction plus :func:`._split_io.store`, for a final test whose
+    restriction nobody uses.
+    """
+    nh = x.shape[3] - 1
+    acc = 0.0
+    for i in prange(1, x.shape[1] - 1):
+        pair = np.zeros(nh)
+        sq = np.zeros(nh)
+        for j in range(1, x.shape[2] - 1):
+            _accumulate_rows(x, m, x, bc, True, inv_s2, c6, i, j, pair, sq)
+            _store_row(h, x, i, j)
+        for q in range(nh):
+            acc += sq[q]
+    return acc

@@ -50,13 +50,16 @@ def store(dst, x):
                     dst[i, j, 2 * q + 1] = x[1, i + 1, j + 1, q + 1]
 
 
-@njit(cache=True, fastmath=False)
+@njit(parallel=True, cache=True, fastmath=False)
 def load_mask(dst, free):
-    """Split uint8 mask (1 free / 0) of the bool ``free`` (n0, n1, n2); returns #free."""
+    """Split uint8 mask (1 free / 0) of the bool ``free`` (n0, n1, n2); returns #free.
+
+    (Part of every rebuild after an obstacle move, ~1/3 of the hierarchy build when serial.)
+    """
     n2 = free.shape[2]
     nh = dst.shape[3] - 1
     count = 0
-    for i in range(free.shape[0]):
+    for i in prange(free.shape[0]):
         for j in range(free.shape[1]):
             for q in range(nh):
                 for par in range(2):

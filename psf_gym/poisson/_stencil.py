@@ -32,8 +32,9 @@ def _relax_plane(x, m, b, bc, const, dg, dconst, s2, omega, i, color):
     # stride-2 loop, but SIMD instead of scalar.
     n1 = x.shape[1] - 1
     n2 = x.shape[2] - 1
-    g = np.empty(n2 + 1)
-    pat = np.zeros((2, n2 + 1))
+    # Buffers in x's type: float32 coarse levels then relax in float32 SIMD (8 lanes).
+    g = np.empty_like(x[i, 0])
+    pat = np.zeros_like(x[i, :2])
     for k in range(1, n2):
         pat[k & 1, k] = 1.0  # pat[p, k] = 1 where k has parity p
     srhs = s2 * bc
@@ -93,6 +94,13 @@ def rb_sweep_ser(x, m, b, bc, const, dg, dconst, s2, omega):
         if i > 1:
             _relax_plane(x, m, b, bc, const, dg, dconst, s2, omega, i - 1, 1)
     _relax_plane(x, m, b, bc, const, dg, dconst, s2, omega, n0, 1)
+
+
+@njit(cache=True, fastmath=False)
+def rb_sweeps_ser(x, m, b, bc, const, dg, dconst, s2, omega, sweeps):
+    """``sweeps`` calls of :func:`rb_sweep_ser` in one dispatch (small levels)."""
+    for _ in range(sweeps):
+        rb_sweep_ser(x, m, b, bc, const, dg, dconst, s2, omega)
 
 
 @njit(inline="always", fastmath=False)

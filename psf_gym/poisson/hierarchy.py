@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from psf_gym.poisson import _coarsen as co
+from psf_gym.poisson import _extrap as ex
 from psf_gym.poisson import _stencil as st
 from psf_gym.poisson import _warm as wk
 
@@ -30,6 +31,11 @@ PARALLEL_MIN_CELLS = 32 * 32 * 32
 """Levels with at least this many cells use the parallel kernels."""
 
 FOLD_WEIGHT = 1.0
+COARSE_DTYPE = np.float32
+"""Storage and arithmetic type of the coarse levels. They only carry corrections, whose ~1e-7
+float32 rounding is far below the 0.1 a cycle needs; the finest level's residual (the
+stopping test) is float64 either way. float32 doubles the SIMD lanes of their kernels, which
+are compute-bound (level 1 cost ~40% of a cycle in float64)."""
 COARSEST_MAX_CELLS = 64
 """Coarsening stops once a level has at most this many cells."""
 
@@ -46,23 +52,27 @@ class Level:
         d: Same-shape float64 diagonal coefficients (coarse levels only; 6 on level 0).
         dinv: ``1 / d`` (coarse levels only), what the smoother multiplies by.
         th: (6, padded shape) boundary distances [cells] of blocked faces (coarse levels only).
+        ext: Boundary extrapolation lists of a coarse level (:mod:`._extrap`).
         nfree: Number of free cells after the last :meth:`Hierarchy.build`.
         parallel: Whether this level uses the parallel kernels.
     """
 
     def __init__(self, shape: tuple[int, int, int], spacing: float, coarse: bool = False) -> None:
         padded = tuple(n + 2 for n in shape)
+        dt = COARSE_DTYPE if coarse else np.float64
         self.shape = shape
         self.spacing = spacing
         self.m = np.zeros(padded, dtype=np.uint8)
-        self.x = np.zeros(padded)
-        self.b = np.zeros(padded)
+        self.x = np.zeros(padded, dtype=dt)
+        self.b = np.zeros(padded, dtype=dt)
         self.coarse = coarse
-        self.d = np.full(padded, 6.0) if coarse else st.dummy_rhs()
-        self.dinv = np.full(padded, 1.0 / 6.0) if coarse else st.dummy_rhs()
+        self._t = np.dtype(dt).type
+        self.d = np.full(padded, 6.0, dtype=dt) if coarse else st.dummy_rhs()
+        self.dinv = np.full(padded, 1.0 / 6.0, dtype=dt) if coarse else st.dummy_rhs()
         self.th = np.ones((6, *padded)) if coarse else st.dummy_rhs()[None]
         self.nfree = 0
         self.parallel = int(np.prod(shape)) >= PARALLEL_MIN_CELLS
+        self.ext: ex.Extrapolation | None = None  # coarse levels, set by Hierarchy.build
 
     @property
     def s2(self) -> float:
@@ -70,23 +80,29 @@ class Level:
 
     def sweep(self, b, bc: float, const: bool, omega: float, sweeps: int = 1) -> None:
         """``sweeps`` red-black relaxation sweeps of ``x`` in place."""
-        fn = st.rb_sweep_par if self.parallel else st.rb_sweep_ser
+        t = self._t
+        args = (self.x, self.m, b, t(bc), const, self.dinv, not self.coarse, t(self.s2),
+                t(omega))
+        if not self.parallel:
+            # one call for all sweeps: on small levels the dispatch costs more than a sweep
+            st.rb_sweeps_ser(*args, sweeps)
+            return
         for _ in range(sweeps):
-            fn(self.x, self.m, b, bc, const, self.dinv, not self.coarse, self.s2, omega)
+            st.rb_sweep_par(*args)
 
     def restrict_residual(self, b, bc: float, const: bool, coarse: Level) -> float:
         """Write the restricted residual into ``coarse.b``; return the squared residual norm."""
         fn = st.residual_restrict_par if self.parallel else st.residual_restrict_ser
-        r2 = fn(
-            self.x, self.m, b, bc, const, self.d, not self.coarse, 1.0 / self.s2, coarse.b, coarse.m
-        )
+        t = self._t
+        r2 = fn(self.x, self.m, b, t(bc), const, self.d, not self.coarse, t(1.0 / self.s2),
+                coarse.b, coarse.m)
         co.fold_blocked(coarse.b, coarse.m, FOLD_WEIGHT)
         return r2
 
     def add_prolonged(self, coarse: Level) -> None:
         """``x += P coarse.x`` on the free cells (``coarse.x`` is extrapolated into its
         blocked cells first, so it must be re-zeroed before ``coarse`` is relaxed again)."""
-        co.extrapolate(coarse.x, coarse.m, coarse.th, coarse.parallel)
+        ex.apply_level(coarse)
         fn = st.prolong_add_par if self.parallel else st.prolong_add_ser
         fn(self.x, self.m, coarse.x)
 
@@ -143,6 +159,7 @@ class Hierarchy:
         self._coarse_ok = False
         self._split: SplitFine | None = None
         self._split_ok = False
+        self._twins: dict[int, SplitFine] = {}
 
     def split_fine(self) -> SplitFine:
         """The split-layout twin of level 0 with the mask of the last :meth:`build`."""
@@ -155,6 +172,19 @@ class Hierarchy:
             self._split_ok = True
         self._split.spacing = self._all[0].spacing
         return self._split
+
+    def split_twin(self, slot: int) -> SplitFine:
+        """A float32 split level sharing :meth:`split_fine`'s mask (mixed precision, :mod:`.mixed`).
+
+        Args:
+            slot: Which of the cached twins (0: cold base iterate, 1: correction).
+        """
+        fine = self.split_fine()
+        twin = self._twins.get(slot)
+        if twin is None:
+            twin = self._twins[slot] = fine.twin(np.float32)
+        twin.spacing = fine.spacing
+        return twin
 
     def build(self, free: np.ndarray, spacing: float) -> int:
         """Load ``free`` (bool (n0, n1, n2)) into level 0 and coarsen it.
@@ -190,6 +220,7 @@ class Hierarchy:
             co.boundary_coefficients(parent.m, parent.th, not parent.coarse, coarse.m, coarse.th,
                                      coarse.d)
             np.divide(1.0, coarse.d, out=coarse.dinv)
+            coarse.ext = ex.build(coarse.m, coarse.th)
             self.levels.append(coarse)
         self._coarse_ok = True
 

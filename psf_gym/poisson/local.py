@@ -20,9 +20,10 @@ near the changed cells. The update
 
 The clamp keeps the safety-relevant invariant: h == 0 on blocked cells and h >= 0 everywhere
 (for f < 0 the exact solution is > 0 on free cells, so clamping only moves h towards it).
-The update is skipped (the caller runs the global multigrid) for non-constant forcing, when no
-previous mask is cached, when more than :data:`MAX_CHANGED_FRACTION` of the cells changed or when
-the windows would cover more than :data:`MAX_WINDOW_FRACTION` of the grid.
+The update is skipped (the caller runs the global multigrid) for non-constant forcing, for
+``tol`` below :data:`MIN_TOL`, when no previous mask is cached, when more than
+:data:`MAX_CHANGED_FRACTION` of the cells changed or when the windows would cover more than
+:data:`MAX_WINDOW_FRACTION` of the grid.
 """
 
 from __future__ import annotations
@@ -59,6 +60,12 @@ FAR_FIELD = True
 :func:`_far_field`): a moved obstacle's correction decays only like a dipole (~1/r^2), so a
 window with a Dirichlet frame leaves a boundary-layer residual of ~1e-3 relative at 8-16 cells
 of margin; the coarse levels (1/8 of the fine cost and less) carry that far field."""
+MIN_TOL = 3e-3
+"""Smallest ``tol`` for which the update is tried. Its windows plus one far-field correction
+leave ~2e-3..4e-3 relative on the benchmark (1 cm moves at 2 cm cells), so below that the
+global cycles run anyway and the windows only add to them (measured at tol 1e-4, one obstacle
+moved: 5 cycles / 66 ms with the windows against 3 / 53 ms without; all obstacles moved: the
+windows exceed :data:`MAX_WINDOW_FRACTION` and the diff costs ~2 ms for nothing)."""
 WINDOW_CACHE = 16
 """Window hierarchies kept (per thread), keyed on the window shape."""
 
@@ -171,7 +178,7 @@ def try_local(prob: Problem, hier: Hierarchy, omega: float) -> LocalOutcome | No
     fine = hier.levels[0] if hier.levels else None
     if (not ENABLED or prob.initial is None or prob.forcing is not None or prob.fnorm == 0.0
             or prev is None or fine is None or fine.spacing != prob.spacing
-            or prob.max_iter == 0):
+            or prob.max_iter == 0 or prob.tol < MIN_TOL):
         return None
     size = int(np.prod(prob.shape))
     idx = np.empty((int(MAX_CHANGED_FRACTION * size) + 16, 3), dtype=np.int64)

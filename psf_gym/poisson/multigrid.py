@@ -10,6 +10,9 @@ returned ``h``. A cold solve starts with one full-multigrid (FMG) pass, nested i
 coarsest level, which lands close to the discretization error in about the cost of one cycle.
 The finest level runs in the red-black split layout (:mod:`.split_level`, contiguous SIMD
 loops, ~1.3-1.8x faster per cycle than the natural layout; same iterates up to rounding).
+Level 1 runs a W-cycle (:data:`COARSE_GAMMA`). A cold solve with constant forcing runs
+float32 iterates on the finest level and assembles the answer by float64 iterative refinement
+(:mod:`.mixed`); the reported residual is always the float64 residual of the returned ``h``.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import math
 import numpy as np
 
 from psf_gym.errors import SolverError
+from psf_gym.poisson import mixed
 from psf_gym.poisson._problem import Problem, bad_initial_error
 from psf_gym.poisson._threads import refresh as refresh_threads
 from psf_gym.poisson._warm import find_changed
@@ -37,6 +41,18 @@ NU_POST = 2
 SPLIT_FINE = True
 """Run the finest level in the red-black split layout (:mod:`._split`); False = the natural
 layout of the coarse levels (same iterates up to rounding; kept as the benchmark baseline)."""
+COARSE_GAMMA = 2
+"""Coarse-grid corrections on level 1 per cycle (1 = V-cycle). The inexact level-1 solve of a
+V-cycle limited its rate (more fine sweeps did not help): with 2, residual reduction per cycle
+after the FMG pass on the 100^3 benchmark scene 0.08, 0.08, 0.08, 0.07 (V: 0.11, 0.09, 0.15,
+0.14), obstacle-free box 0.09, 0.08, 0.05, 0.04 (V: 0.16, 0.13, 0.17, 0.21); W-cycles on deeper
+levels too gain nothing more. One cycle fewer to 1e-6 (6 instead of 7) for one more
+restriction and prolongation on level 1 and a second visit of levels >= 2 per cycle."""
+W_SWEEPS = 1
+"""Sweeps after each level-1 correction of the W-cycle: 1 + 2 x 1 sweeps per cycle there, as
+many as the V-cycle's 1 + 2 (level 1's natural-layout kernel is ~3x slower per cell than the
+finest level's split one). 2 after the last correction: same cycle count, +25% level-1
+sweeps."""
 COARSEST_SWEEPS = 24
 """Box-optimal SOR sweeps on a coarsest level of <= 64 cells (error reduction > 1e-6)."""
 
@@ -46,22 +62,27 @@ def _coarsest_solve(lev: Level) -> None:
     # (1 - c/n) per sweep there, so the sweep count grows with the longest axis.
     omega = box_optimal_omega(lev.shape)
     lev.x.fill(0.0)
-    for _ in range(max(COARSEST_SWEEPS, 4 * max(lev.shape))):
-        lev.sweep(lev.b, 0.0, False, omega)
+    lev.sweep(lev.b, 0.0, False, omega, max(COARSEST_SWEEPS, 4 * max(lev.shape)))
 
 
 def _correction_cycle(levels: list[Level], l: int, omega: float) -> None:
-    """Approximately solve ``A x_l = b_l`` from ``x_l = 0`` with one V-cycle below level l."""
+    """Approximately solve ``A x_l = b_l`` from ``x_l = 0`` with one cycle below level l.
+
+    Level 1 runs :data:`COARSE_GAMMA` coarse-grid corrections, each followed by
+    :data:`W_SWEEPS` sweeps; the levels below it run V-cycles.
+    """
     lev = levels[l]
     if l == len(levels) - 1:
         _coarsest_solve(lev)
         return
     lev.x.fill(0.0)
     lev.sweep(lev.b, 0.0, False, omega, NU_PRE)
-    lev.restrict_residual(lev.b, 0.0, False, levels[l + 1])
-    _correction_cycle(levels, l + 1, omega)
-    lev.add_prolonged(levels[l + 1])
-    lev.sweep(lev.b, 0.0, False, omega, NU_POST)
+    gamma = COARSE_GAMMA if l == 1 else 1
+    for _ in range(gamma):
+        lev.restrict_residual(lev.b, 0.0, False, levels[l + 1])
+        _correction_cycle(levels, l + 1, omega)
+        lev.add_prolonged(levels[l + 1])
+        lev.sweep(lev.b, 0.0, False, omega, W_SWEEPS if gamma > 1 else NU_POST)
 
 
 def _full_multigrid(levels: list, b0, bc: float, const: bool, omega: float) -> float | None:
@@ -162,6 +183,11 @@ def solve_multigrid(
         # f = 0 on the free set: the unique solution is h = 0.
         h.fill(0.0)
         return h, 0.0, 0, True
+    if const and fine is not nat and len(levels) > 1 and max_iter > 0 and mixed.ENABLED:
+        if prob.initial is None:
+            return mixed.solve_cold(prob, hier, omega, max_iter)
+        if mixed.WARM:
+            return mixed.refine(prob, hier, fine.x, omega, iterations, max_iter)
     r2 = None
     if prob.initial is None and max_iter > 0:
         r2 = _full_multigrid(levels, b0, bc, const, omega)

@@ -1,0 +1,114 @@
+"""Numba kernels at the two ends of a mixed-precision correction solve (:mod:`.mixed`).
+
+Both work in the red-black split layout of :mod:`._split` and do float64 arithmetic whatever
+the storage type of their inputs:
+
+* :func:`defect_par`: the residual ``r = f - A x`` of the base iterate ``x`` (float32 or
+  float64 storage) into the float32 right-hand side of the correction solve (which starts
+  from ``e = 0`` by *assigning* its first prolongation), fused with its 8-child restriction
+  and its squared norm;
+* :func:`add_into`: ``x + e`` in float64 into the float64 finest level, whose float64
+  residual (:mod:`._split`) is then that of the ``h`` it stores.
+
+Constant forcing only (the PSF case); ghost and blocked entries of ``x`` and ``e`` hold 0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(inline="always")
+def _f64(v):
+    return np.float64(v)
+
+
+@njit(inline="always", fastmath=False)
+def _defect_rows(x, m, bc, inv_s2, r, i, j, pair, sq, re, ro):
+    # Same residual formula and order as ``_split._accumulate_rows`` (constant rhs), into the
+    # row buffers ``re``/``ro`` first: stores into r/e inside the arithmetic loop (arrays that
+    # LLVM cannot prove distinct from x) kept it from vectorizing.
+    n = x.shape[3] - 1
+    for q in range(n):
+        p = q + 1
+        lap_e = (_f64(x[0, i - 1, j, q]) + x[0, i + 1, j, q] + x[0, i, j - 1, q]
+                 + x[0, i, j + 1, q] + x[1, i, j, q] + x[1, i, j, p]
+                 - 6.0 * x[0, i, j, q]) * inv_s2
+        lap_o = (_f64(x[1, i - 1, j, p]) + x[1, i + 1, j, p] + x[1, i, j - 1, p]
+                 + x[1, i, j + 1, p] + x[0, i, j, q] + x[0, i, j, p]
+                 - 6.0 * x[1, i, j, p]) * inv_s2
+        a = m[0, i, j, q] * (bc - lap_e)
+        b = m[1, i, j, p] * (bc - lap_o)
+        re[q] = a
+        ro[q] = b
+        pair[q] += a + b
+        sq[q] += a * a + b * b
+    for q in range(n):
+        r[0, i, j, q] = re[q]
+        r[1, i, j, q + 1] = ro[q]
+
+
+@njit(inline="always", fastmath=False)
+def _defect_plane(x, m, bc, inv_s2, r, rc, ci):
+    nf0 = x.shape[1] - 2
+    nf1 = x.shape[2] - 2
+    nh = x.shape[3] - 1
+    pair = np.empty(nh)
+    sq = np.zeros(nh)
+    re = np.empty(nh)
+    ro = np.empty(nh)
+    for cj in range(1, rc.shape[1] - 1):
+        pair[:] = 0.0
+        for di in range(2):
+            i = 2 * ci - 1 + di
+            if i > nf0:
+                continue
+            for dj in range(2):
+                j = 2 * cj - 1 + dj
+                if j > nf1:
+                    continue
+                _defect_rows(x, m, bc, inv_s2, r, i, j, pair, sq, re, ro)
+        for q in range(nh):
+            rc[ci, cj, q + 1] = 0.125 * pair[q]
+    acc = 0.0
+    for q in range(nh):
+        acc += sq[q]
+    return acc
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def defect_par(x, m, bc, inv_s2, r, rc):
+    """Residual of the base iterate as the right-hand side of a correction solve.
+
+    Args:
+        x: (2, n0+2, n1+2, h+1) split base iterate (float32 or float64).
+        m: Same-shape uint8 split mask.
+        bc: Constant forcing [unit of h / m^2].
+        inv_s2: 1 / spacing^2 [1/m^2].
+        r: Split float32 output: ``bc - A x`` on free cells, 0 on blocked ones.
+        rc: Coarse padded float64 right-hand side (output): 8-child mean of ``r``.
+
+    Returns:
+        ``||bc - A x||_2^2`` over the free cells (float64).
+    """
+    acc = 0.0
+    for ci in prange(1, rc.shape[0] - 1):
+        acc += _defect_plane(x, m, bc, inv_s2, r, rc, ci)
+    return acc
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def add_into(dst, x, e):
+    """``dst = x + e`` in float64 over whole split arrays (ghost and blocked entries: 0 + 0).
+
+    Args:
+        dst: Split float64 output (the float64 finest level's iterate).
+        x: Split base iterate (float32 or float64; may be ``dst`` itself).
+        e: Split float32 correction.
+    """
+    for a in range(2):
+        for i in prange(x.shape[1]):
+            for j in range(x.shape[2]):
+                for q in range(x.shape[3]):
+                    dst[a, i, j, q] = _f64(x[a, i, j, q]) + _f64(e[a, i, j, q])

@@ -1,0 +1,133 @@
+"""Mixed-precision multigrid: float32 cycles on the finest level, a float64 answer.
+
+The finest level's sweeps, prolongations and restrictions are memory- or SIMD-bound, so
+float32 storage and arithmetic there halve their bytes and double their SIMD lanes (the
+coarse levels, ~1/7 of a cycle, stay float64). float32 alone cannot hold a 1e-6 solution: its
+rounding of h (~6e-8 relative) is amplified by the 1/s^2 of the Laplacian into a residual floor
+of ~1e-4 relative on the 100^3 benchmark. Hence iterative refinement (constant forcing):
+
+1. cold start: full multigrid plus cycles on a float32 iterate ``x`` down to an estimated
+   :data:`SWITCH_REL` (or a stall of the reduction);
+2. the defect ``r = f - A x``, computed in float64 arithmetic from the stored ``x`` (exact: if
+   it meets ``tol`` the answer is ``x`` itself), is the right-hand side of a correction solve
+   ``A e = r`` by float32 cycles from ``e = 0`` (their estimates of ``||r - A e||`` carry float32
+   rounding relative to ``||r||``, i.e. ~1e-3 tol at worst);
+3. ``h = x + e`` is formed in the float64 finest level, whose float64 residual (the formula
+   of the float64 solver, fused with the copy out) is the stopping test. If it misses ``tol``,
+   2-3 repeat on that float64 base: when the correction stalls at its own float32 floor (a
+   warm start far from the solution, or ``tol`` below ~1e-9).
+
+Every residual the solver reports or stops on is therefore the float64 relative residual of
+the float64 array it returns. With :data:`WARM` a warm start skips step 1 (its base is the
+float64 ``initial``); by default warm starts run float64 cycles.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from psf_gym.errors import SolverError
+from psf_gym.poisson import _split_mixed as km
+from psf_gym.poisson._coarsen import fold_blocked
+from psf_gym.poisson._problem import Problem
+from psf_gym.poisson._threads import refresh as refresh_threads
+from psf_gym.poisson.hierarchy import FOLD_WEIGHT, Hierarchy
+
+ENABLED = True
+"""Use mixed precision for constant forcing (False: float64 cycles throughout, the baseline)."""
+WARM = False
+"""Also refine warm starts in float32 (base: the float64 ``initial``). Off: the defect of a
+float64 base (reads 8 B, writes r and e: ~2.5x a restriction) and the final float64 sum cost
+more than the float32 correction cycles save over the 3-4 cycles of a warm update (measured
+on the benchmark, 1 thread: 1.05-1.18x slower than float64 warm cycles)."""
+SWITCH_REL = 1e-3
+"""Phase 1 (float32 base iterate, float32 arithmetic) runs until its estimated relative
+residual is at most this: ~10x above its floor (~1e-4 on the 100^3 obstacle-free box), so that
+its cycles still reduce at the full multigrid rate."""
+STALL = 0.5
+"""Phase 1 also ends when a cycle reduces its residual by less than this factor."""
+
+
+def _diverged(omega: float) -> SolverError:
+    return SolverError(f"multigrid diverged (omega={omega}); use omega in (0, 2)")
+
+
+def solve_cold(prob: Problem, hier: Hierarchy, omega: float, max_iter: int):
+    """Cold solve (``prob.initial`` None, constant forcing, >= 2 levels, ``max_iter`` >= 1).
+
+    Returns:
+        (h (nx, ny, nz) float64, relative residual of h, cycles, converged).
+    """
+    from psf_gym.poisson.multigrid import NU_POST, _correction_cycle, _full_multigrid
+
+    base = hier.split_twin(0)
+    levels = [base, *hier.levels[1:]]
+    bc = prob.fconst
+    r2 = _full_multigrid(levels, base.dummy, bc, True, omega)
+    it, prev = 1, math.inf
+    rel = math.sqrt(r2) / prob.fnorm
+    while rel > max(prob.tol, SWITCH_REL) and it < max_iter and rel < STALL * prev:
+        refresh_threads()
+        _correction_cycle(levels, 1, omega)
+        r2 = base.correct_smooth_restrict(levels[1], base.dummy, bc, True, omega, NU_POST)
+        prev, rel, it = rel, math.sqrt(r2) / prob.fnorm, it + 1
+    if not math.isfinite(rel):
+        raise _diverged(omega)
+    # ``rel`` is a float32-arithmetic estimate: the exact test is the defect's, in refine.
+    return refine(prob, hier, base.x, omega, it, max_iter)
+
+
+def refine(prob: Problem, hier: Hierarchy, x: np.ndarray, omega: float, it: int,
+           max_iter: int):
+    """Iterative refinement from the split base iterate ``x`` (float32 or float64).
+
+    Args:
+        prob: Validated problem with constant forcing.
+        hier: Built hierarchy (>= 2 levels) of ``prob.free``.
+        x: Split base iterate (0 on blocked and ghost entries); left unchanged unless a second
+            round is needed (then the float64 level-0 iterate takes over).
+        omega: Smoother relaxation factor.
+        it: Cycles spent so far.
+        max_iter: Cycle cap.
+
+    Returns:
+        (h (nx, ny, nz) float64, relative residual of h, cycles, converged).
+    """
+    from psf_gym.poisson.multigrid import NU_POST, _correction_cycle
+
+    corr = hier.split_twin(1)
+    coarse = hier.levels[1]
+    levels = [corr, *hier.levels[1:]]
+    bc, inv_s2 = prob.fconst, 1.0 / corr.s2
+    h = np.empty(prob.shape)
+    while True:
+        r2 = km.defect_par(x, corr.m, bc, inv_s2, corr.b, coarse.b)
+        rel = math.sqrt(r2) / prob.fnorm
+        if not math.isfinite(rel):
+            raise _diverged(omega)
+        if rel <= prob.tol or it >= max_iter:
+            from psf_gym.poisson import _split_io as sio
+
+            sio.store(h, x)
+            return h, rel, it, rel <= prob.tol
+        fold_blocked(coarse.b, coarse.m, FOLD_WEIGHT)
+        est, prev = rel, math.inf
+        # A stall means e itself hit the float32 floor (~1e-5 of ||r||, e.g. when the warm
+        # start was far off): the next round restarts from the float64 h = x + e. The first
+        # cycle (always run: est > tol here) assigns e = P e_c, so e needs no zeroing pass.
+        while est > prob.tol and it < max_iter and est < STALL * prev:
+            refresh_threads()
+            _correction_cycle(levels, 1, omega)
+            r2 = corr.correct_smooth_restrict(coarse, corr.b, 0.0, False, omega, NU_POST,
+                                              assign=prev == math.inf)
+            prev, est, it = est, math.sqrt(r2) / prob.fnorm, it + 1
+            if not math.isfinite(est):
+                raise _diverged(omega)
+        fine = hier.split_fine()
+        km.add_into(fine.x, x, corr.x)
+        x = fine.x  # a further round (if any) refines this float64 base
+        rel = math.sqrt(fine.residual_store(bc, h)) / prob.fnorm
+        if rel <= prob.tol or it >= max_iter:
+            return h, rel, it, rel <= prob.tol

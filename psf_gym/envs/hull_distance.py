@@ -178,12 +178,7 @@ def hull_min_distance(xpos, xmat, size, cand, start, verts, codes, best):
         mesh = _posed(verts[start[o]:start[o + 1]], xpos[s, o], xmat[s, o]) \
             if code == _gjk.MESH else dummy
         lower, upper = _gjk.gjk_bracket(pts, code, prm, mesh)
-        if lower > 0.0:
-            d = upper
-        elif upper > 0.0:
-            d = lower  # not converged near contact: the certified lower bound
-        else:
-            d = 0.0
+        d = _gjk.bracket_distance(lower, upper)
         if d < best:
             best = d
             if d <= 0.0:

@@ -174,6 +174,18 @@ def _reduce(simplex, count):
 
 
 @nb.njit(cache=True, fastmath=False)
+def bracket_distance(lower, upper):
+    """The certified distance [m] of a :func:`gjk_bracket` result: the upper bound once the
+    sets are separated, the lower bound when GJK has not converged near contact, 0 when
+    they touch."""
+    if lower > 0.0:
+        return upper
+    if upper > 0.0:
+        return lower
+    return 0.0
+
+
+@nb.njit(cache=True, fastmath=False)
 def gjk_bracket(points, kind, prm, mesh, tol=1e-9, max_iter=100):
     """Bracket ``(lower, upper)`` [m] on the distance from hull(points) to a shape.
 
@@ -255,12 +267,7 @@ def scene_min_distance(xpos, xmat, cand, robot_start, robot_verts, obst_index, k
         lower, upper = gjk_bracket(pts, kinds[k], prms[k],
                                    mesh_verts[mesh_start[k]:max(mesh_start[k + 1],
                                                                 mesh_start[k] + 1)])
-        if lower > 0.0:
-            d = upper
-        elif upper > 0.0:
-            d = lower  # not converged near contact: the certified lower bound
-        else:
-            d = 0.0
+        d = bracket_distance(lower, upper)
         if d < best:
             best = d
             if d <= 0.0:

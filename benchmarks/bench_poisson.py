@@ -9,10 +9,12 @@ multigrid variants are timed round-robin so that load drift hits them alike):
   ("auto": all cores while the machine is otherwise idle) and on 1 thread, vs the same with
   float64 cycles (``mixed.ENABLED = False``), vs float64 V-cycles on float64 coarse levels
   (``COARSE_GAMMA = 1``, ``hierarchy.COARSE_DTYPE = float64``: the previous iteration), vs the
-  natural-layout float64 multigrid and red-black SOR (the paper's);
+  natural-layout float64 multigrid and red-black SOR (the paper's), and vs the session-3 cycle
+  with 2 instead of :data:`~psf_gym.poisson.multigrid.NU_FINE` = 3 fine sweeps (``_nu2``);
 * warm update to 1e-4 from the previous 1e-6 solution after ONE obstacle or ALL obstacles moved
   1 cm: the windowed local update (default path) vs the global warm multigrid
-  (``local.ENABLED = False``), vs the same with float64 V-cycles, vs warm red-black SOR;
+  (``local.ENABLED = False``), with 2 fine sweeps, with float32 (``mixed.WARM = True``) and
+  float64 warm cycles, with float64 V-cycles, vs warm red-black SOR;
 * the torch backend on the CPU at <= 50^3 (and at full size on CUDA when available).
 
 Also printed: the per-kernel times of one V-cycle on the finest level, the bytes one cycle moves
@@ -109,12 +111,17 @@ _STORES: dict = {}
 
 @contextmanager
 def _config(mixed: bool = True, gamma: int | None = None, split: bool = True,
-            local_update: bool = True, threads: int | None = None, coarse=np.float32):
+            local_update: bool = True, threads: int | None = None, coarse=np.float32,
+            nu_fine: int | None = None, warm_mixed: bool | None = None):
     """Temporarily switch solver variants (the baselines of the same run)."""
     saved = (mixed_mod.ENABLED, multigrid.COARSE_GAMMA, multigrid.SPLIT_FINE, local.ENABLED,
              poisson._threads.thread_mode(), hierarchy.COARSE_DTYPE,
-             getattr(hierarchy._CACHE, "store", None))
+             getattr(hierarchy._CACHE, "store", None), multigrid.NU_FINE, mixed_mod.WARM)
     mixed_mod.ENABLED, multigrid.SPLIT_FINE, local.ENABLED = mixed, split, local_update
+    if nu_fine is not None:
+        multigrid.NU_FINE = nu_fine
+    if warm_mixed is not None:
+        mixed_mod.WARM = warm_mixed
     if gamma is not None:
         multigrid.COARSE_GAMMA = gamma
     if threads is not None:
@@ -130,6 +137,7 @@ def _config(mixed: bool = True, gamma: int | None = None, split: bool = True,
          local.ENABLED) = saved[:4]
         poisson.set_threads(saved[4])
         hierarchy.COARSE_DTYPE = saved[5]
+        multigrid.NU_FINE, mixed_mod.WARM = saved[7], saved[8]
         if saved[6] is not None:
             hierarchy._CACHE.store = saved[6]
 
@@ -195,7 +203,8 @@ def _kernel_profile(free: np.ndarray, spacing: float, repeats: int) -> dict:
         for tag, fine in (("", hier.split_twin(0)), ("64", hier.split_fine())):
             levels = [fine, *hier.levels[1:]]
             cases = {
-                "sweeps_x2": lambda f=fine: f.sweep(f.dummy, -1.0, True, 1.15, 2),
+                f"sweeps_x{multigrid.NU_FINE}": lambda f=fine: f.sweep(
+                    f.dummy, -1.0, True, 1.15, multigrid.NU_FINE),
                 "residual_restrict": lambda f=fine: f.restrict_residual(f.dummy, -1.0, True,
                                                                         coarse),
                 "prolong": lambda f=fine: f.add_prolonged(coarse),
@@ -219,7 +228,7 @@ def _kernel_profile(free: np.ndarray, spacing: float, repeats: int) -> dict:
         copy_ms = _median_ms(lambda: np.copyto(b, a), repeats, setup=lambda: None)[0]
     out["copy_bandwidth_gbs"] = 2 * a.nbytes / (copy_ms * 1e-3) / 1e9
     # Finest level per cycle: restriction reads x + m; prolongation reads/writes x + m; the
-    # fused double sweep reads/writes x + m; coarse levels add ~1/7 (geometric series of 1/8).
+    # (serially fused) sweeps read/write x + m; coarse levels add ~1/7 (series of 1/8).
     w = hier.split_twin(0).x.itemsize
     per_cell = (w + 1) + (2 * w + 1) + (2 * w + 1)
     out["cycle_bytes_mb"] = per_cell * a.size * (1 + 1 / 7) / 1e6
@@ -266,6 +275,7 @@ def main(grid: int = 100, repeats: int = 21, threads: int | str | None = None) -
 
     cold = {"free": free0, "spacing": spacing, "tol": 1e-6}
     record([("cold_multigrid", {}, None, cold),
+            ("cold_multigrid_nu2", {"nu_fine": 2}, None, cold),
             ("cold_multigrid_1thread", {"threads": 1}, None, cold),
             ("cold_multigrid_float64", {"mixed": False}, None, cold),
             ("cold_multigrid_vcycle64", {"mixed": False, "gamma": 1, "coarse": np.float64},
@@ -276,6 +286,11 @@ def main(grid: int = 100, repeats: int = 21, threads: int | str | None = None) -
         warm = {"free": free1, "spacing": spacing, "tol": 1e-4, "initial": ref.h}
         record([(f"warm_local_{key}", {}, previous_state, warm),
                 (f"warm_global_{key}", {"local_update": False}, None, warm),
+                (f"warm_global_nu2_{key}", {"local_update": False, "nu_fine": 2}, None, warm),
+                (f"warm_global_mixed_{key}", {"local_update": False, "warm_mixed": True}, None,
+                 warm),
+                (f"warm_global_float64_{key}", {"local_update": False, "warm_mixed": False},
+                 None, warm),
                 (f"warm_global_vcycle64_{key}",
                  {"local_update": False, "mixed": False, "gamma": 1, "coarse": np.float64},
                  None, warm)])
@@ -306,6 +321,10 @@ def main(grid: int = 100, repeats: int = 21, threads: int | str | None = None) -
     res["cold_speedup_vs_float64"] = res["cold_multigrid_float64_ms"] / res["cold_multigrid_ms"]
     res["cold_speedup_vs_vcycle64"] = (res["cold_multigrid_vcycle64_ms"]
                                        / res["cold_multigrid_ms"])
+    res["cold_speedup_vs_nu2"] = res["cold_multigrid_nu2_ms"] / res["cold_multigrid_ms"]
+    for key in moves:
+        res[f"warm_speedup_vs_nu2_{key}"] = (res[f"warm_global_nu2_{key}_ms"]
+                                             / res[f"warm_local_{key}_ms"])
     res.update(_kernel_profile(free0, spacing, repeats))
     _print(res, repeats)
     return res
@@ -334,10 +353,13 @@ def _print(res: dict, repeats: int) -> None:
           f"{res['cold_speedup_vs_natural']:.2f}x faster than the natural-layout multigrid, "
           f"{res['cold_speedup_vs_float64']:.2f}x than its float64 cycles, "
           f"{res['cold_speedup_vs_vcycle64']:.2f}x than float64 V-cycles")
+    print(f"cold: {res['cold_speedup_vs_nu2']:.2f}x faster than with 2 fine sweeps per cycle "
+          f"(NU_FINE = 2, the session-3 cycle)")
     for key in ("one", "all"):
         print(f"warm, {key} moved: default {res[f'local_speedup_vs_global_{key}']:.2f}x vs "
               f"global warm multigrid, {res[f'warm_speedup_vs_vcycle64_{key}']:.2f}x vs float64 "
-              f"V-cycles, {res[f'local_speedup_vs_cold_sor_{key}']:.1f}x vs cold SOR")
+              f"V-cycles, {res[f'warm_speedup_vs_nu2_{key}']:.2f}x vs 2 fine sweeps, "
+              f"{res[f'local_speedup_vs_cold_sor_{key}']:.1f}x vs cold SOR")
     kernels = {k[7:-3]: v for k, v in res.items() if k.startswith("kernel_") and k.endswith("_ms")}
     k64 = {k[9:-3]: v for k, v in res.items() if k.startswith("kernel64_") and k.endswith("_ms")}
     print(f"kernels of one cycle ({res['kernel_threads']} thread(s), median ms), float32 finest "

@@ -516,6 +516,38 @@ def test_split_load_counts_non_finite_and_clamps():
     np.testing.assert_array_equal(out, expect)
 
 
+@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(shape=st.tuples(st.integers(1, 9), st.integers(1, 9), st.integers(1, 9)),
+       seed=st.integers(0, 2**31 - 1))
+def test_split_load_counting_finds_what_find_changed_finds(shape, seed):
+    from psf_gym.poisson import _split_io as sio
+    from psf_gym.poisson import _stencil as stc
+    from psf_gym.poisson._warm import find_changed
+    from psf_gym.poisson.split_level import SplitFine
+
+    rng = np.random.default_rng(seed)
+    free = rng.random(shape) < 0.7
+    old = rng.random(shape) < 0.7  # the mask the warm start was solved on
+    src = np.where(old, rng.random(shape) + 0.1, 0.0)
+    src[rng.random(shape) < 0.1] = np.nan
+    spl = SplitFine(shape)
+    spl.load_mask(free)
+    ref = SplitFine(shape)
+    ref.load_mask(free)
+    counts = np.full(shape[0], -1, dtype=np.int64)
+    bad = sio.load_counting(spl.x, src, spl.m, counts)
+    assert bad == ref.load(ref.x, src) == np.count_nonzero(np.isnan(src))
+    np.testing.assert_array_equal(spl.x, ref.x)
+    m = np.zeros(tuple(n + 2 for n in shape), np.uint8)
+    stc.load_mask(m, free)
+    expect = np.empty((free.size, 3), np.int64)
+    n = find_changed(src, m, expect)
+    assert counts.sum() == n
+    got = np.full((n, 3), -7, dtype=np.int64)
+    sio.gather_changed(src, spl.m, counts, got)
+    np.testing.assert_array_equal(got, expect[:n])  # same cells, same order
+
+
 def test_thread_auto_mode(monkeypatch):
     import numba
 

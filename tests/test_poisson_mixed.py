@@ -158,6 +158,16 @@ def test_mixed_kernels_defect_and_add():
     np.testing.assert_array_equal(h2, h)
     assert np.sqrt(r2) / (abs(bc) * np.sqrt(free.sum())) == pytest.approx(
         residual_rel(h, free, s, bc), rel=1e-12)
+    # Sum, store and residual in one pass: bitwise the two-pass result, for a float32 base
+    # and for a float64 one (a second refinement round).
+    for xb in (base.x, dst.x):
+        h3 = np.full(shape, np.nan)
+        r3 = km.sum_residual_store(xb, corr.x, corr.m, bc, 1 / s**2, h3)
+        ref_sum = dst.twin(np.float64)
+        km.add_into(ref_sum.x, xb, corr.x)
+        h4 = np.empty(shape)
+        assert r3 == ref_sum.residual_store(bc, h4)
+        np.testing.assert_array_equal(h3, h4)
     # Assigning prolongation = zeroing + adding.
     coarse.x[...] = rng.normal(size=coarse.x.shape)
     coarse.ext = ex.build(coarse.m, coarse.th)

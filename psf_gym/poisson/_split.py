@@ -187,6 +187,27 @@ def residual_restrict_ser(x, m, b, bc, const, inv_s2, c6, rc):
     return acc
 
 
+@njit(parallel=True, cache=True, fastmath=False)
+def restrict_constant(m, bc, rc):
+    """8-child mean of a constant right-hand side ``bc`` on the free fine cells into ``rc``.
+
+    What :func:`residual_restrict_par` computes for ``x = 0`` (up to the order of the float64
+    sum), from the mask alone: the first step of a full-multigrid start, which thus needs
+    neither a zeroed ``x`` nor a read of it.
+    """
+    nf0 = m.shape[1] - 2
+    nf1 = m.shape[2] - 2
+    nh = m.shape[3] - 1
+    for ci in prange(1, rc.shape[0] - 1):
+        for cj in range(1, rc.shape[1] - 1):
+            for q in range(nh):
+                rc[ci, cj, q + 1] = 0.0
+            for i in range(2 * ci - 1, min(2 * ci, nf0) + 1):
+                for j in range(2 * cj - 1, min(2 * cj, nf1) + 1):
+                    for q in range(nh):
+                        rc[ci, cj, q + 1] += 0.125 * bc * (m[0, i, j, q] + m[1, i, j, q + 1])
+
+
 @njit(cache=True, fastmath=False)
 def residual_norm2(x, m, b, bc, const, inv_s2, c6):
     """Squared 2-norm of ``b - A x`` over the free cells (single-level grids: tiny, serial)."""

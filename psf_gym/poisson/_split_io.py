@@ -1,5 +1,6 @@
 """Moving data in and out of the red-black split layout of :mod:`._split`, and the local
-Gauss-Seidel pass of a warm start in that layout (:func:`relax_around`)."""
+Gauss-Seidel pass of a warm start in that layout (:func:`relax_around`, on the cells that
+:func:`load_counting` and :func:`gather_changed` find)."""
 
 from __future__ import annotations
 
@@ -35,6 +36,78 @@ def load(dst, src, m, lo):
                             v = 0.0
                     dst[par, i + 1, j + 1, p] = v
     return bad
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def load_counting(dst, src, m, counts):
+    """:func:`load` (no clamp) that also counts, per plane, the cells whose state changed.
+
+    A free cell with ``src == 0`` was blocked before, a blocked one with ``src != 0`` was free
+    (the rule of ``_warm.find_changed``): the warm start's change detection rides on the pass
+    that reads ``src`` anyway instead of a second, serial one.
+
+    Args:
+        dst: Split output iterate.
+        src: (n0, n1, n2) warm start.
+        m: Split uint8 mask of the new free set.
+        counts: (n0,) int64 output: changed cells per plane.
+
+    Returns:
+        Number of non-finite entries of ``src`` (stored as 0).
+    """
+    n2 = src.shape[2]
+    nh = dst.shape[3] - 1
+    bad = 0
+    for i in prange(src.shape[0]):
+        c = 0
+        for j in range(src.shape[1]):
+            for q in range(nh):
+                for par in range(2):
+                    k = 2 * q + par
+                    p = q + par
+                    v = 0.0
+                    if k < n2:
+                        v = src[i, j, k]
+                        if not np.isfinite(v):
+                            bad += 1
+                            v = 0.0
+                        free = m[par, i + 1, j + 1, p] != 0
+                        if free == (src[i, j, k] == 0.0):
+                            c += 1
+                        if not free:
+                            v = 0.0
+                    dst[par, i + 1, j + 1, p] = v
+        counts[i] = c
+    return bad
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def gather_changed(src, m, counts, idx):
+    """The changed cells counted by :func:`load_counting`, as ``_warm.find_changed`` lists
+    them (padded natural indices, same order); only planes with changes are read.
+
+    Args:
+        src: (n0, n1, n2) warm start.
+        m: Split uint8 mask.
+        counts: (n0,) per-plane counts; their sum must fit in ``idx``.
+        idx: (cap, 3) int64 output.
+    """
+    offs = np.zeros(counts.shape[0] + 1, np.int64)
+    for i in range(counts.shape[0]):
+        offs[i + 1] = offs[i] + counts[i]
+    for i in prange(src.shape[0]):
+        if counts[i] == 0:
+            continue
+        c = offs[i]
+        for j in range(src.shape[1]):
+            for k in range(src.shape[2]):
+                par = k & 1
+                free = m[par, i + 1, j + 1, (k >> 1) + par] != 0
+                if free == (src[i, j, k] == 0.0):
+                    idx[c, 0] = i + 1
+                    idx[c, 1] = j + 1
+                    idx[c, 2] = k + 1
+                    c += 1
 
 
 @njit(parallel=True, cache=True, fastmath=False)

@@ -7,8 +7,11 @@ the storage type of their inputs:
   float64 storage) into the float32 right-hand side of the correction solve (which starts
   from ``e = 0`` by *assigning* its first prolongation), fused with its 8-child restriction
   and its squared norm;
-* :func:`add_into`: ``x + e`` in float64 into the float64 finest level, whose float64
-  residual (:mod:`._split`) is then that of the ``h`` it stores.
+* :func:`sum_residual_store`: ``h = x + e`` in float64, stored in the natural layout, fused
+  with the float64 residual norm of that sum (the formula of ``_split.residual_store_par``):
+  the answer and its stopping test in one pass, without materializing the split sum;
+* :func:`add_into`: ``x + e`` in float64 into the float64 finest level, only needed when a
+  further refinement round starts from that sum.
 
 Constant forcing only (the PSF case); ghost and blocked entries of ``x`` and ``e`` hold 0.
 """
@@ -112,3 +115,58 @@ def add_into(dst, x, e):
             for j in range(x.shape[2]):
                 for q in range(x.shape[3]):
                     dst[a, i, j, q] = _f64(x[a, i, j, q]) + _f64(e[a, i, j, q])
+
+
+@njit(inline="always")
+def _v(x, e, a, i, j, q):
+    return _f64(x[a, i, j, q]) + _f64(e[a, i, j, q])
+
+
+@njit(inline="always", fastmath=False)
+def _sum_rows(x, e, m, bc, inv_s2, h, i, j, sq):
+    # The per-cell arithmetic of ``_split._accumulate_rows`` (constant rhs) on v = x + e, each
+    # neighbour summed in float64 exactly as ``add_into`` would have stored it.
+    n2 = h.shape[2]
+    for q in range(x.shape[3] - 1):
+        p = q + 1
+        ve = _v(x, e, 0, i, j, q)
+        vo = _v(x, e, 1, i, j, p)
+        lap_e = (_v(x, e, 0, i - 1, j, q) + _v(x, e, 0, i + 1, j, q) + _v(x, e, 0, i, j - 1, q)
+                 + _v(x, e, 0, i, j + 1, q) + _v(x, e, 1, i, j, q) + vo
+                 - 6.0 * ve) * inv_s2
+        lap_o = (_v(x, e, 1, i - 1, j, p) + _v(x, e, 1, i + 1, j, p) + _v(x, e, 1, i, j - 1, p)
+                 + _v(x, e, 1, i, j + 1, p) + ve + _v(x, e, 0, i, j, p)
+                 - 6.0 * vo) * inv_s2
+        re = m[0, i, j, q] * (bc - lap_e)
+        ro = m[1, i, j, p] * (bc - lap_o)
+        sq[q] += re * re + ro * ro
+        h[i - 1, j - 1, 2 * q] = ve
+        if 2 * q + 1 < n2:
+            h[i - 1, j - 1, 2 * q + 1] = vo
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def sum_residual_store(x, e, m, bc, inv_s2, h):
+    """``h = x + e`` (float64, natural layout) and the squared residual norm of that ``h``.
+
+    Args:
+        x: (2, n0+2, n1+2, nh+1) split base iterate (float32 or float64).
+        e: Same-shape split float32 correction.
+        m: Same-shape uint8 split mask.
+        bc: Constant forcing [unit of h / m^2].
+        inv_s2: 1 / spacing^2 [1/m^2].
+        h: (n0, n1, n2) float64 output.
+
+    Returns:
+        ``||bc - A h||_2^2`` over the free cells, bitwise what ``add_into`` followed by
+        ``_split.residual_store_par`` on the float64 sum returns (same formula and order).
+    """
+    nh = x.shape[3] - 1
+    acc = 0.0
+    for i in prange(1, x.shape[1] - 1):
+        sq = np.zeros(nh)
+        for j in range(1, x.shape[2] - 1):
+            _sum_rows(x, e, m, bc, inv_s2, h, i, j, sq)
+        for q in range(nh):
+            acc += sq[q]
+    return acc

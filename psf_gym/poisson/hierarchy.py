@@ -110,8 +110,11 @@ class Level:
     dummy = st.dummy_rhs()
 
     def correct_smooth_restrict(self, coarse: Level, b, bc: float, const: bool, omega: float,
-                                sweeps: int) -> float:
-        """``add_prolonged(coarse)``, ``sweep(..., sweeps)``, ``restrict_residual(...)``."""
+                                sweeps: int, assign: bool = False) -> float:
+        """``add_prolonged(coarse)`` (``assign``: onto ``x = 0``), ``sweep(..., sweeps)``,
+        ``restrict_residual(...)``."""
+        if assign:
+            self.x.fill(0.0)
         self.add_prolonged(coarse)
         self.sweep(b, bc, const, omega, sweeps)
         return self.restrict_residual(b, bc, const, coarse)

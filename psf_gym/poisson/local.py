@@ -226,7 +226,7 @@ def _far_field(prob: Problem, hier: Hierarchy, boxes, omega: float) -> None:
     from psf_gym.poisson import _stencil as st
     from psf_gym.poisson._coarsen import fold_blocked
     from psf_gym.poisson.hierarchy import FOLD_WEIGHT
-    from psf_gym.poisson.multigrid import NU_POST, _correction_cycle
+    from psf_gym.poisson.multigrid import NU_FINE, _correction_cycle
 
     fine, coarse = hier.levels[0], hier.levels[1]
     nc = np.asarray(coarse.shape)
@@ -239,7 +239,7 @@ def _far_field(prob: Problem, hier: Hierarchy, boxes, omega: float) -> None:
     _correction_cycle(hier.levels, 1, omega)
     fine.add_prolonged(coarse)
     dummy = st.dummy_rhs()
-    fine.sweep(dummy, prob.fconst, True, omega, NU_POST)
+    fine.sweep(dummy, prob.fconst, True, omega, NU_FINE)
 
 
 def _finish(prob: Problem, fine, lo_clamp: float) -> tuple[np.ndarray, float]:

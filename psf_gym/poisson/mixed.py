@@ -12,14 +12,15 @@ of ~1e-4 relative on the 100^3 benchmark. Hence iterative refinement (constant f
    it meets ``tol`` the answer is ``x`` itself), is the right-hand side of a correction solve
    ``A e = r`` by float32 cycles from ``e = 0`` (their estimates of ``||r - A e||`` carry float32
    rounding relative to ``||r||``, i.e. ~1e-3 tol at worst);
-3. ``h = x + e`` is formed in the float64 finest level, whose float64 residual (the formula
-   of the float64 solver, fused with the copy out) is the stopping test. If it misses ``tol``,
-   2-3 repeat on that float64 base: when the correction stalls at its own float32 floor (a
-   warm start far from the solution, or ``tol`` below ~1e-9).
+3. ``h = x + e`` is formed in float64 straight into the output array, fused with its float64
+   residual (the formula of the float64 solver), the stopping test. If it misses ``tol``,
+   the sum goes into the float64 finest level and 2-3 repeat on that base: when the
+   correction stalls at its own float32 floor (a warm start far from the solution, or ``tol``
+   below ~1e-9).
 
 Every residual the solver reports or stops on is therefore the float64 relative residual of
-the float64 array it returns. With :data:`WARM` a warm start skips step 1 (its base is the
-float64 ``initial``); by default warm starts run float64 cycles.
+the float64 array it returns. A warm start (:data:`WARM`) skips step 1: its base is the float64
+``initial``.
 """
 
 from __future__ import annotations
@@ -37,11 +38,13 @@ from psf_gym.poisson.hierarchy import FOLD_WEIGHT, Hierarchy
 
 ENABLED = True
 """Use mixed precision for constant forcing (False: float64 cycles throughout, the baseline)."""
-WARM = False
-"""Also refine warm starts in float32 (base: the float64 ``initial``). Off: the defect of a
-float64 base (reads 8 B, writes r and e: ~2.5x a restriction) and the final float64 sum cost
-more than the float32 correction cycles save over the 3-4 cycles of a warm update (measured
-on the benchmark, 1 thread: 1.05-1.18x slower than float64 warm cycles)."""
+WARM = True
+"""Also refine warm starts in float32 (base: the float64 ``initial``). With the fused final
+pass (:func:`._split_mixed.sum_residual_store`) the defect of the float64 base is the only
+extra pass, and 3 float32 cycles save more than it costs: on the 100^3 benchmark, warm to 1e-4
+after 1 cm moves, same cycle counts, 0.93x (one obstacle moved) / 0.95x (all) the time of
+float64 cycles in the same run (loaded machine, 1 thread). Session 3 measured the unfused
+variant 1.05-1.18x slower, hence this switch (False: float64 warm cycles)."""
 SWITCH_REL = 1e-3
 """Phase 1 (float32 base iterate, float32 arithmetic) runs until its estimated relative
 residual is at most this: ~10x above its floor (~1e-4 on the 100^3 obstacle-free box), so that
@@ -60,7 +63,7 @@ def solve_cold(prob: Problem, hier: Hierarchy, omega: float, max_iter: int):
     Returns:
         (h (nx, ny, nz) float64, relative residual of h, cycles, converged).
     """
-    from psf_gym.poisson.multigrid import NU_POST, _correction_cycle, _full_multigrid
+    from psf_gym.poisson.multigrid import NU_FINE, _correction_cycle, _full_multigrid
 
     base = hier.split_twin(0)
     levels = [base, *hier.levels[1:]]
@@ -71,7 +74,7 @@ def solve_cold(prob: Problem, hier: Hierarchy, omega: float, max_iter: int):
     while rel > max(prob.tol, SWITCH_REL) and it < max_iter and rel < STALL * prev:
         refresh_threads()
         _correction_cycle(levels, 1, omega)
-        r2 = base.correct_smooth_restrict(levels[1], base.dummy, bc, True, omega, NU_POST)
+        r2 = base.correct_smooth_restrict(levels[1], base.dummy, bc, True, omega, NU_FINE)
         prev, rel, it = rel, math.sqrt(r2) / prob.fnorm, it + 1
     if not math.isfinite(rel):
         raise _diverged(omega)
@@ -95,7 +98,7 @@ def refine(prob: Problem, hier: Hierarchy, x: np.ndarray, omega: float, it: int,
     Returns:
         (h (nx, ny, nz) float64, relative residual of h, cycles, converged).
     """
-    from psf_gym.poisson.multigrid import NU_POST, _correction_cycle
+    from psf_gym.poisson.multigrid import NU_FINE, _correction_cycle
 
     corr = hier.split_twin(1)
     coarse = hier.levels[1]
@@ -120,14 +123,14 @@ def refine(prob: Problem, hier: Hierarchy, x: np.ndarray, omega: float, it: int,
         while est > prob.tol and it < max_iter and est < STALL * prev:
             refresh_threads()
             _correction_cycle(levels, 1, omega)
-            r2 = corr.correct_smooth_restrict(coarse, corr.b, 0.0, False, omega, NU_POST,
+            r2 = corr.correct_smooth_restrict(coarse, corr.b, 0.0, False, omega, NU_FINE,
                                               assign=prev == math.inf)
             prev, est, it = est, math.sqrt(r2) / prob.fnorm, it + 1
             if not math.isfinite(est):
                 raise _diverged(omega)
-        fine = hier.split_fine()
-        km.add_into(fine.x, x, corr.x)
-        x = fine.x  # a further round (if any) refines this float64 base
-        rel = math.sqrt(fine.residual_store(bc, h)) / prob.fnorm
+        rel = math.sqrt(km.sum_residual_store(x, corr.x, corr.m, bc, inv_s2, h)) / prob.fnorm
         if rel <= prob.tol or it >= max_iter:
             return h, rel, it, rel <= prob.tol
+        fine = hier.split_fine()
+        km.add_into(fine.x, x, corr.x)
+        x = fine.x  # the next round refines this float64 base

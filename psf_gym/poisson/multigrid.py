@@ -3,16 +3,20 @@
 Cell-centred coarsening (``ceil(n / 2)`` per axis), 8-child mean restriction fused with the
 residual, trilinear (cell-centred) prolongation, red-black Gauss-Seidel smoothing and a
 re-discretized 7-point operator on every level (see :mod:`psf_gym.poisson.hierarchy` for how
-obstacles are coarsened). The finest level runs "sawtooth" cycles (no pre-smoothing there): the
-residual that the restriction computes anyway is then exactly the residual of the current
-iterate, so the stopping test costs no extra pass and the reported residual is that of the
-returned ``h``. A cold solve starts with one full-multigrid (FMG) pass, nested iteration from the
-coarsest level, which lands close to the discretization error in about the cost of one cycle.
+obstacles are coarsened). The finest level runs "sawtooth" cycles (no pre-smoothing there,
+:data:`NU_FINE` post-sweeps): the residual that the restriction computes anyway is then exactly
+the residual of the current iterate, so the stopping test costs no extra pass and the reported
+residual is that of the returned ``h``. A cold solve starts with one full-multigrid (FMG) pass,
+nested iteration from the coarsest level (relative residual ~0.12 on the benchmark scene,
+dominated by cells 1-4 cells from a wall: more coarse cycles inside it do not lower that), for
+~1.3 cycles' cost; with a constant forcing its first restriction reads only the mask and its
+last prolongation assigns the fine iterate, so the fine ``x`` is never zeroed.
 The finest level runs in the red-black split layout (:mod:`.split_level`, contiguous SIMD
 loops, ~1.3-1.8x faster per cycle than the natural layout; same iterates up to rounding).
-Level 1 runs a W-cycle (:data:`COARSE_GAMMA`). A cold solve with constant forcing runs
-float32 iterates on the finest level and assembles the answer by float64 iterative refinement
-(:mod:`.mixed`); the reported residual is always the float64 residual of the returned ``h``.
+Level 1 runs a W-cycle (:data:`COARSE_GAMMA`). A solve with constant forcing runs float32
+cycles on the finest level (cold: from the FMG start; warm: corrections of the float64
+``initial``) and assembles the answer by float64 iterative refinement (:mod:`.mixed`); the
+reported residual is always the float64 residual of the returned ``h``.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import numpy as np
 from psf_gym.errors import SolverError
 from psf_gym.poisson import mixed
 from psf_gym.poisson._problem import Problem, bad_initial_error
+from psf_gym.poisson._split_io import gather_changed, load_counting
 from psf_gym.poisson._threads import refresh as refresh_threads
 from psf_gym.poisson._warm import find_changed
 from psf_gym.poisson.hierarchy import Hierarchy, Level, get_hierarchy
@@ -37,7 +42,14 @@ better than plain Gauss-Seidel (on the benchmark scene: 7 instead of 10 cycles t
 NU_PRE = 1
 """Pre-smoothing sweeps on coarse levels (the finest level has none, see module docstring)."""
 NU_POST = 2
-"""Post-smoothing sweeps on every level."""
+"""Post-smoothing sweeps on the coarse levels."""
+NU_FINE = 3
+"""Post-smoothing sweeps on the finest level (its only sweeps: sawtooth cycles). The residual
+left near the walls and obstacles limits the rate: with 3 instead of 2 the reduction per cycle
+on the 100^3 benchmark scene goes from ~0.078 to ~0.05 (cold to 1e-6: 5 cycles instead of 6,
+FMG included; warm to 1e-4 after all obstacles moved 1 cm: 3 instead of 4, after one moved: 3
+either way) for one more fine sweep per cycle (~1/8 of a cycle); 4 sweeps gain no further
+cycle, more FMG sweeps or coarse cycles inside the FMG pass neither."""
 SPLIT_FINE = True
 """Run the finest level in the red-black split layout (:mod:`._split`); False = the natural
 layout of the coarse levels (same iterates up to rounding; kept as the benchmark baseline)."""
@@ -93,11 +105,18 @@ def _full_multigrid(levels: list, b0, bc: float, const: bool, omega: float) -> f
         ``levels[1].b``), or None for a single level (x = 0 then).
     """
     fine = levels[0]
-    fine.x.fill(0.0)
     if len(levels) == 1:
+        fine.x.fill(0.0)
         return None
-    # f is restricted as the residual of x = 0 (the same fused kernel).
-    fine.restrict_residual(b0, bc, const, levels[1])
+    # f is restricted as the residual of x = 0: from the mask alone for a constant f on the
+    # split level (x is then assigned by the last prolongation and never zeroed), else by the
+    # fused residual kernel on a zeroed x.
+    assign = const and hasattr(fine, "restrict_constant")
+    if assign:
+        fine.restrict_constant(bc, levels[1])
+    else:
+        fine.x.fill(0.0)
+        fine.restrict_residual(b0, bc, const, levels[1])
     for l in range(1, len(levels) - 1):
         levels[l].x.fill(0.0)
         levels[l].restrict_residual(levels[l].b, 0.0, False, levels[l + 1])
@@ -112,14 +131,21 @@ def _full_multigrid(levels: list, b0, bc: float, const: bool, omega: float) -> f
         _correction_cycle(levels, l + 1, omega)
         lev.add_prolonged(levels[l + 1])
         lev.sweep(lev.b, 0.0, False, omega, NU_POST)
-    return fine.correct_smooth_restrict(levels[1], b0, bc, const, omega, NU_POST)
+    return fine.correct_smooth_restrict(levels[1], b0, bc, const, omega, NU_FINE, assign=assign)
 
 
-def _relax_changed(prob: Problem, nat: Level, fine, b0, bc: float, const: bool) -> None:
+def _relax_changed(prob: Problem, nat: Level, fine, b0, bc: float, const: bool,
+                   counts: np.ndarray | None = None) -> None:
     # Only worth it for a few changed cells: a generic initial (say zeros) changes them all.
+    # ``counts``: per-plane change counts from the split load (then no serial full scan).
     cap = max(64, int(np.prod(prob.shape)) // 50)
     idx = np.empty((cap, 3), dtype=np.int64)
-    count = int(find_changed(prob.initial, nat.m, idx))
+    if counts is None:
+        count = int(find_changed(prob.initial, nat.m, idx))
+    else:
+        count = int(counts.sum())
+        if 0 < count <= cap:
+            gather_changed(prob.initial, fine.m, counts, idx)
     if 0 < count <= cap:
         fine.relax_around(b0, bc, const, idx, count)
 
@@ -172,13 +198,17 @@ def solve_multigrid(
             if fine is not nat:
                 # The windowed update left its iterate in the natural-layout level 0.
                 fine.load(fine.x, nat.x[1:-1, 1:-1, 1:-1])
+            counts, bad = None, 0  # try_local checked ``initial`` already
+        elif fine is not nat:
+            counts = np.empty(prob.shape[0], dtype=np.int64)
+            bad = int(load_counting(fine.x, prob.initial, fine.m, counts))
         else:
-            bad = fine.load(fine.x, prob.initial)
-            if bad:
-                raise bad_initial_error(bad)
+            counts, bad = None, fine.load(fine.x, prob.initial)
+        if bad:
+            raise bad_initial_error(bad)
         # Also after a failed windowed update: ``initial`` may come from another mask than the
         # cached one, and its zero pattern shows where.
-        _relax_changed(prob, nat, fine, b0, bc, const)
+        _relax_changed(prob, nat, fine, b0, bc, const, counts)
     if prob.fnorm == 0.0:
         # f = 0 on the free set: the unique solution is h = 0.
         h.fill(0.0)
@@ -208,9 +238,9 @@ def solve_multigrid(
             # The fine share of the cycle (prolongation, post-smoothing and the restriction of
             # the new residual, which is also the next stopping test) is one fused pass.
             _correction_cycle(levels, 1, omega)
-            r2 = fine.correct_smooth_restrict(levels[1], b0, bc, const, omega, NU_POST)
+            r2 = fine.correct_smooth_restrict(levels[1], b0, bc, const, omega, NU_FINE)
         else:
-            fine.sweep(b0, bc, const, omega, NU_POST)
+            fine.sweep(b0, bc, const, omega, NU_FINE)
             r2 = None
         iterations += 1
     if not math.isfinite(rel):

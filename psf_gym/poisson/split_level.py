@@ -83,6 +83,12 @@ class SplitFine:
         co.fold_blocked(coarse.b, coarse.m, FOLD_WEIGHT)
         return r2
 
+    def restrict_constant(self, bc: float, coarse: Level) -> None:
+        """``coarse.b`` = the restriction of the constant rhs ``bc`` (= the restricted residual
+        of ``x = 0``, whatever ``x`` holds)."""
+        sp.restrict_constant(self.m, bc, coarse.b)
+        co.fold_blocked(coarse.b, coarse.m, FOLD_WEIGHT)
+
     def residual_norm2(self, b, bc: float, const: bool) -> float:
         """Squared 2-norm of the residual over the free cells."""
         t = self._t

@@ -11,7 +11,10 @@ boxes. Figures (medians of many repeats, after compilation, same run as their ba
   :func:`scipy.ndimage.distance_transform_edt`; and the exact squared EDT itself (windowed
   when that is provably exact, else envelopes) vs the envelopes alone and scipy;
 * 1000-point ``evaluate`` / ``query`` (value, gradient, dh/dt), random and clustered points,
-  vs scipy's ``RegularGridInterpolator`` (trilinear values only, no gradient);
+  vs the previous path (the reference kernel ``_eval_range``, same bits, with the previous
+  allocations) and scipy's ``RegularGridInterpolator`` (trilinear values only, no
+  gradient); also with a cold cache (16 MB streamed before each call, as the Poisson solve
+  does before the filter's query in a dynamic scene; the streaming is not timed);
 * ``SafetyFunction.update`` at 100^3 (copy, finiteness check and the dh/dt field).
 
 Columns: median and 10th percentile (the uncontended time on a shared machine).
@@ -31,7 +34,7 @@ from scipy.interpolate import RegularGridInterpolator
 from scipy.spatial.transform import Rotation
 
 from psf_gym.buffer import buffer, buffer_shapes, squared_edt
-from psf_gym.field import SafetyFunction
+from psf_gym.field import SafetyFunction, _eval_range
 from psf_gym.geometry import Box, Sphere
 from psf_gym.grid import VoxelGrid
 
@@ -55,10 +58,12 @@ def scene(seed: int = 7) -> list:
 _P10: dict[str, float] = {}
 
 
-def _median(fn, repeats: int, key: str | None = None) -> float:
+def _median(fn, repeats: int, key: str | None = None, setup=None) -> float:
     fn()
     times = np.empty(repeats)
     for n in range(repeats):
+        if setup is not None:
+            setup()
         t0 = time.perf_counter()
         fn()
         times[n] = time.perf_counter() - t0
@@ -87,8 +92,8 @@ def main(argv: list[str] | None = None) -> dict:
     rng = np.random.default_rng(0)
     res: dict = {}
 
-    def timed(key: str, fn, repeats: int) -> None:
-        res[key] = _median(fn, repeats, key)
+    def timed(key: str, fn, repeats: int, setup=None) -> None:
+        res[key] = _median(fn, repeats, key, setup)
 
     timed("rasterize_s", lambda: grid.rasterize(shapes, INFLATE), rep)
     timed("rasterize_buffer_s", lambda: buffer_shapes(grid, shapes, INFLATE), rep)
@@ -148,6 +153,27 @@ def main(argv: list[str] | None = None) -> dict:
         psf.update(h, clock[0])
 
     timed("update_s", advance, rep)
+
+    def previous_evaluate(pts):
+        # What evaluate() ran before: three fresh outputs and the reference kernel.
+        n = pts.shape[0]
+        val, grad, rate = np.empty(n), np.empty((n, 3)), np.empty(n)
+        h_, r_, lower, inv = psf.kernel_arrays()
+        _eval_range(h_, r_, False, lower, inv, pts, val, grad, rate, 0, n)
+        return val, grad
+
+    assert all(np.array_equal(a, b) for a, b in zip(previous_evaluate(y_rand),
+                                                    psf.evaluate(y_rand), strict=True))
+    timed("evaluate_1000_previous_s", lambda: previous_evaluate(y_rand), eval_rep)
+    timed("evaluate_1000_clustered_previous_s", lambda: previous_evaluate(y_clus), eval_rep)
+    stream = np.ones(2 * 1024 * 1024)
+
+    def flush() -> None:
+        stream.sum()  # evict h from every cache level, as a solve between steps does
+
+    cold_rep = max(rep, 50)
+    timed("evaluate_1000_cold_s", lambda: psf.evaluate(y_rand), cold_rep, flush)
+    timed("evaluate_1000_cold_previous_s", lambda: previous_evaluate(y_rand), cold_rep, flush)
     threaded = SafetyFunction(grid, h)
     threaded.parallel_min_points = 1
     timed("evaluate_1000_threads_s", lambda: threaded.evaluate(y_rand), eval_rep)
@@ -161,6 +187,12 @@ def main(argv: list[str] | None = None) -> dict:
     res["ratio_buffer_exact_vs_windowed"] = res["buffer_cells_exact_edt_s"] / res["buffer_cells_s"]
     res["ratio_buffer_scipy_vs_ours"] = res["scipy_buffer_points_s"] / res["buffer_points_s"]
     res["ratio_trilinear_vs_evaluate"] = res["scipy_trilinear_1000_s"] / res["evaluate_1000_s"]
+    res["ratio_evaluate_previous_vs_ours"] = (res["evaluate_1000_previous_s"]
+                                              / res["evaluate_1000_s"])
+    res["ratio_evaluate_clustered_previous_vs_ours"] = (
+        res["evaluate_1000_clustered_previous_s"] / res["evaluate_1000_clustered_s"])
+    res["ratio_evaluate_cold_previous_vs_ours"] = (res["evaluate_1000_cold_previous_s"]
+                                                   / res["evaluate_1000_cold_s"])
 
     rows = [
         ("rasterize 10 primitives (inflate 0.15 m)", "rasterize_s", ""),
@@ -174,7 +206,11 @@ def main(argv: list[str] | None = None) -> dict:
         ("buffer(occ, points): windowed EDT + border", "buffer_points_s", ""),
         ("  scipy EDT + border + threshold", "scipy_buffer_points_s", ""),
         ("evaluate 1000 random points (1 thread)", "evaluate_1000_s", "<= 0.1 ms"),
+        ("  previous path (reference kernel)", "evaluate_1000_previous_s", ""),
         ("evaluate 1000 clustered points", "evaluate_1000_clustered_s", ""),
+        ("  previous path (reference kernel)", "evaluate_1000_clustered_previous_s", ""),
+        ("evaluate 1000 random points, cold cache", "evaluate_1000_cold_s", ""),
+        ("  previous path (reference kernel)", "evaluate_1000_cold_previous_s", ""),
         ("query 1000 points (+ dh/dt)", "query_1000_s", ""),
         ("evaluate 1000 random points, all threads", "evaluate_1000_threads_s", ""),
         ("  scipy RegularGridInterpolator (values only)", "scipy_trilinear_1000_s", ""),
@@ -189,7 +225,10 @@ def main(argv: list[str] | None = None) -> dict:
           f"EDT envelope/ours {res['ratio_envelope_edt_vs_ours']:.2f}x, "
           f"buffer exact-EDT/windowed {res['ratio_buffer_exact_vs_windowed']:.2f}x, "
           f"buffer scipy/ours {res['ratio_buffer_scipy_vs_ours']:.2f}x, "
-          f"trilinear scipy/evaluate {res['ratio_trilinear_vs_evaluate']:.1f}x")
+          f"trilinear scipy/evaluate {res['ratio_trilinear_vs_evaluate']:.1f}x, "
+          f"evaluate previous/ours {res['ratio_evaluate_previous_vs_ours']:.2f}x "
+          f"(clustered {res['ratio_evaluate_clustered_previous_vs_ours']:.2f}x, "
+          f"cold {res['ratio_evaluate_cold_previous_vs_ours']:.2f}x)")
     return res
 
 

@@ -2,8 +2,13 @@
 
 Static scene: raw env vs PSF-filtered env steps per second (same process, same seed,
 same adversarial nominal actions), and their ratio. Dynamic scene: the whole per-step
-pipeline (occupancy + buffer + warm Poisson update + ∂h/∂t + QP) broken down by stage, at
-the 100³ grid with ε = 0.1, at 50³, and at ε = 0.05. Medians over the steps of a rollout.
+pipeline (occupancy + buffer + warm Poisson update + interior grading and ∂h/∂t + QP)
+broken down by stage, at the 100³ grid with ε = 0.1 for several warm tolerances (same run,
+ratio against the default 1e-4; with the largest error of the warm h against a tight solve
+of the same free set, relative to max h), at 50³, and at ε = 0.05. Medians over the steps
+of a rollout. Then the field stage alone at 100³ (interior grading + ∂h/∂t, what runs
+around the solve) against the previous implementation (raster-sweep layers into fresh
+arrays, a copying ``update``).
 
 Run: ``python benchmarks/bench_wrapper.py [--steps N] [--quick]``.
 """
@@ -14,13 +19,18 @@ import argparse
 import time
 
 import gymnasium as gym
+import numba as nb
 import numpy as np
 
 import psf_gym.envs  # noqa: F401
 from psf_gym.envs import ENV_IDS
+from psf_gym.field import SafetyFunction
+from psf_gym.interior import INTERIOR_LAYERS, _fill, _first_free_mean, extend_interior
+from psf_gym.poisson import solve
 from psf_gym.wrappers import PSFSafetyWrapper
 
 CLUTTER, DYNAMIC = ENV_IDS[0], ENV_IDS[1]
+WARM_TOLS = (1e-4, 3e-3, 1e-2)
 
 
 def _actions(n: int, seed: int = 0) -> np.ndarray:
@@ -56,40 +66,145 @@ def static_throughput(steps: int, repeats: int) -> dict:
             "ratio": filt_sps / raw_sps}
 
 
-def dynamic_pipeline(resolution: float, eps: float, steps: int) -> dict:
-    """Median per-stage times [ms] of the filtered dynamic scene."""
-    env = PSFSafetyWrapper(gym.make(DYNAMIC), resolution=resolution, eps=eps)
+def dynamic_pipeline(resolution: float, eps: float, steps: int, warm_tol: float = 1e-4,
+                     error_checks: int = 0) -> dict:
+    """Median per-stage times [ms] of the filtered dynamic scene, cycles per step, and (with
+    ``error_checks`` > 0) the largest error of the warm h against a tight solve."""
+    env = PSFSafetyWrapper(gym.make(DYNAMIC), resolution=resolution, eps=eps,
+                           warm_tol=warm_tol)
     env.reset(seed=0)
-    rows = []
-    for a in np.zeros((steps, 7), dtype=np.float32):
+    rows, errors = [], []
+    for n, a in enumerate(np.zeros((steps, 7), dtype=np.float32)):
         _, _, term, trunc, info = env.step(a)
-        rows.append(info["psf"]["time_ms"])
+        bt = env._last_times
+        rows.append({**info["psf"]["time_ms"], "solve": bt.poisson, "field": bt.field,
+                     "cycles": bt.iterations})
+        if n >= 5 and len(errors) < error_checks and n % 5 == 0:
+            pipe = env.pipeline
+            exact = solve(pipe.free, env.grid.spacing, tol=1e-9).h
+            errors.append(float(np.abs(pipe._solution - exact).max() / exact.max()))
         if term or trunc:
             env.reset(seed=1)
     rows = rows[5:]  # warm-up steps
     out = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
     out["grid"] = env.grid.shape[0]
     out["samples"] = int(env.samples.movable.sum())
+    out["warm_tol"] = warm_tol
+    out["max_rel_error"] = max(errors) if errors else float("nan")
     env.close()
     return out
+
+
+@nb.njit(cache=True)
+def _previous_layers(free, layers, label):
+    # The previous labelling (two raster sweeps over the half-neighbourhoods), the baseline.
+    nx, ny, nz = free.shape
+    cap = layers + 1
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if free[i, j, k]:
+                    label[i, j, k] = 0
+                    continue
+                d = cap
+                if i > 0:
+                    d = min(d, label[i - 1, j, k] + 1)
+                if j > 0:
+                    d = min(d, label[i, j - 1, k] + 1)
+                if k > 0:
+                    d = min(d, label[i, j, k - 1] + 1)
+                label[i, j, k] = d
+    for i in range(nx - 1, -1, -1):
+        for j in range(ny - 1, -1, -1):
+            for k in range(nz - 1, -1, -1):
+                d = label[i, j, k]
+                if d == 0:
+                    continue
+                if i < nx - 1:
+                    d = min(d, label[i + 1, j, k] + 1)
+                if j < ny - 1:
+                    d = min(d, label[i, j + 1, k] + 1)
+                if k < nz - 1:
+                    d = min(d, label[i, j, k + 1] + 1)
+                label[i, j, k] = d
+
+
+def field_stage(repeats: int) -> dict:
+    """Interior grading + ∂h/∂t at 100³ on a dynamic-scene free set: ours vs previous."""
+    env = PSFSafetyWrapper(gym.make(DYNAMIC), resolution=0.02)
+    env.reset(seed=0)
+    free = env.pipeline.free.copy()
+    grid = env.grid
+    env.close()
+    h = solve(free, grid.spacing).h
+    psf = SafetyFunction(grid, extend_interior(h, free))
+    clock = [0.0]
+    spare = [np.empty(grid.shape)]
+
+    def ours() -> None:
+        prev = psf.h
+        out = extend_interior(h, free, INTERIOR_LAYERS, out=spare[0])
+        clock[0] += 0.01
+        psf.update(out, clock[0], copy=False)
+        prev.setflags(write=True)
+        spare[0] = prev
+        del prev
+
+    def previous() -> None:
+        label = np.empty(grid.shape, dtype=np.int16)
+        _previous_layers(free, INTERIOR_LAYERS, label)
+        out = np.empty_like(h)
+        _fill(h, label, max(float(_first_free_mean(h, label)), 0.0), INTERIOR_LAYERS, out)
+        clock[0] += 0.01
+        psf.update(out, clock[0])
+
+    times: dict[str, list[float]] = {"ours": [], "previous": []}
+    for fn in (ours, previous):
+        fn()
+    for _ in range(repeats):  # interleaved: both see the same machine load
+        for name, fn in (("ours", ours), ("previous", previous)):
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    res = {k: float(np.median(v)) * 1e3 for k, v in times.items()}
+    res["ratio_previous_vs_ours"] = res["previous"] / res["ours"]
+    return res
 
 
 def main(quick: bool = False, steps: int | None = None) -> dict:
     steps = steps or (100 if quick else 400)
     figures = {"static": static_throughput(steps, 3 if quick else 5)}
-    for name, res, eps in (("dynamic_100_eps0.1", 0.02, 0.1), ("dynamic_50_eps0.1", 0.04, 0.1),
-                           ("dynamic_100_eps0.05", 0.02, 0.05)):
-        figures[name] = dynamic_pipeline(res, eps, max(30, steps // 4))
+    n_dyn = max(30, steps // 4)
+    for tol in WARM_TOLS:
+        figures[f"dynamic_100_eps0.1_tol{tol:g}"] = dynamic_pipeline(0.02, 0.1, n_dyn, tol, 3)
+    for name, res, eps in (("dynamic_50_eps0.1", 0.04, 0.1), ("dynamic_100_eps0.05", 0.02, 0.05)):
+        figures[name] = dynamic_pipeline(res, eps, n_dyn)
+    base = figures[f"dynamic_100_eps0.1_tol{WARM_TOLS[0]:g}"]["total"]
+    for tol in WARM_TOLS[1:]:
+        d = figures[f"dynamic_100_eps0.1_tol{tol:g}"]
+        d["ratio_default_vs_this"] = base / d["total"]
+    figures["field_stage_100"] = field_stage(20 if quick else 60)
     s = figures["static"]
     print(f"static clutter: raw {s['raw_steps_per_s']:.0f} steps/s, filtered "
           f"{s['filtered_steps_per_s']:.0f} steps/s, ratio {s['ratio']:.2f}")
-    print(f"{'dynamic scene':24s} {'grid':>5s} {'N':>4s} {'occ':>7s} {'buffer':>7s} "
-          f"{'poisson':>8s} {'qp':>7s} {'total':>8s}  [median ms]")
+    print(f"{'dynamic scene':28s} {'grid':>4s} {'N':>4s} {'occ':>6s} {'buffer':>6s} "
+          f"{'solve':>7s} {'field':>6s} {'cyc':>4s} {'qp':>6s} {'total':>7s} {'err':>8s}"
+          "  [median ms]")
     for name, d in figures.items():
-        if name == "static":
+        if not name.startswith("dynamic"):
             continue
-        print(f"{name:24s} {d['grid']:5d} {d['samples']:4d} {d['occupancy']:7.2f} "
-              f"{d['buffer']:7.2f} {d['poisson']:8.2f} {d['qp']:7.3f} {d['total']:8.2f}")
+        print(f"{name:28s} {d['grid']:4d} {d['samples']:4d} {d['occupancy']:6.2f} "
+              f"{d['buffer']:6.2f} {d['solve']:7.2f} {d['field']:6.2f} {d['cycles']:4.0f} "
+              f"{d['qp']:6.3f} {d['total']:7.2f} {d['max_rel_error']:8.1e}")
+    for tol in WARM_TOLS[1:]:
+        d = figures[f"dynamic_100_eps0.1_tol{tol:g}"]
+        print(f"same run: step at warm_tol 1e-4 / warm_tol {tol:g} = "
+              f"{d['ratio_default_vs_this']:.2f}x")
+    # The name earlier reports used for the default-tolerance row.
+    figures["dynamic_100_eps0.1"] = figures[f"dynamic_100_eps0.1_tol{WARM_TOLS[0]:g}"]
+    f = figures["field_stage_100"]
+    print(f"field stage at 100³ (interior + dh/dt): ours {f['ours']:.2f} ms, previous "
+          f"{f['previous']:.2f} ms, ratio {f['ratio_previous_vs_ours']:.2f}x")
     return figures
 
 

@@ -25,44 +25,51 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from psf_gym.errors import InvalidParameterError
+
 #: Occupied layers [cells] that get a negative value; deeper cells keep the last one.
 INTERIOR_LAYERS = 8
 
 
-@nb.njit(cache=True)
-def _layers(free, layers, label):
+@nb.njit(cache=True, boundscheck=False)
+def _layers(free, cap, label):
     """6-connected (city-block) distance of each occupied cell to the free set, capped at
-    ``layers + 1``; 0 on free cells. Two raster sweeps give it exactly (the L1 metric is
-    separable into the forward and backward half-neighbourhoods)."""
+    ``cap``; 0 on free cells (``label``: int16).
+
+    The L1 metric is separable: the exact capped transform is three 1-D min-plus passes with
+    the kernel |δ|, each a forward and a backward sweep of ``d = min(d, d_prev + 1)``. The x
+    and y sweeps combine whole contiguous rows (SIMD loops, no branch); the z sweep follows
+    the contiguous axis, so it walks k outermost and the ny rows of a slab are independent
+    chains. Same labels as two raster sweeps over the half-neighbourhoods, which branched on
+    every cell (1.9x slower at 100³, the pass alone, warm cache). Capping inside the passes
+    is exact: a minimum below ``cap`` is reached through terms that are all below ``cap``.
+    """
     nx, ny, nz = free.shape
-    cap = layers + 1
-    for i in range(nx):
+    f, d = free.reshape(free.size), label.reshape(label.size)
+    c, one = np.int16(cap), np.int16(1)
+    for p in range(f.shape[0]):
+        d[p] = np.int16(0) if f[p] else c
+    for i in range(1, nx):
         for j in range(ny):
             for k in range(nz):
-                if free[i, j, k]:
-                    label[i, j, k] = 0
-                    continue
-                d = cap
-                if i > 0:
-                    d = min(d, label[i - 1, j, k] + 1)
-                if j > 0:
-                    d = min(d, label[i, j - 1, k] + 1)
-                if k > 0:
-                    d = min(d, label[i, j, k - 1] + 1)
-                label[i, j, k] = d
-    for i in range(nx - 1, -1, -1):
-        for j in range(ny - 1, -1, -1):
-            for k in range(nz - 1, -1, -1):
-                d = label[i, j, k]
-                if d == 0:
-                    continue
-                if i < nx - 1:
-                    d = min(d, label[i + 1, j, k] + 1)
-                if j < ny - 1:
-                    d = min(d, label[i, j + 1, k] + 1)
-                if k < nz - 1:
-                    d = min(d, label[i, j, k + 1] + 1)
-                label[i, j, k] = d
+                label[i, j, k] = min(label[i, j, k], np.int16(label[i - 1, j, k] + one))
+    for i in range(nx - 2, -1, -1):
+        for j in range(ny):
+            for k in range(nz):
+                label[i, j, k] = min(label[i, j, k], np.int16(label[i + 1, j, k] + one))
+    for i in range(nx):
+        for j in range(1, ny):
+            for k in range(nz):
+                label[i, j, k] = min(label[i, j, k], np.int16(label[i, j - 1, k] + one))
+        for j in range(ny - 2, -1, -1):
+            for k in range(nz):
+                label[i, j, k] = min(label[i, j, k], np.int16(label[i, j + 1, k] + one))
+        for k in range(1, nz):
+            for j in range(ny):
+                label[i, j, k] = min(label[i, j, k], np.int16(label[i, j, k - 1] + one))
+        for k in range(nz - 2, -1, -1):
+            for j in range(ny):
+                label[i, j, k] = min(label[i, j, k], np.int16(label[i, j, k + 1] + one))
 
 
 @nb.njit(cache=True)
@@ -86,36 +93,46 @@ def _first_free_mean(h, label):
     return total / count if count else 0.0
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, boundscheck=False)
 def _fill(h, label, slope, layers, out):
-    nx, ny, nz = h.shape
-    for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
-                lab = label[i, j, k]
-                if lab == 0:
-                    out[i, j, k] = h[i, j, k]
-                else:
-                    out[i, j, k] = -slope * min(lab, layers)
+    n = h.size
+    hf, lf, of = h.reshape(n), label.reshape(n), out.reshape(n)
+    for c in range(n):
+        lab = lf[c]
+        of[c] = hf[c] if lab == 0 else -slope * min(lab, layers)
 
 
-def extend_interior(h: np.ndarray, free: np.ndarray, layers: int = INTERIOR_LAYERS
-                    ) -> np.ndarray:
+def extend_interior(h: np.ndarray, free: np.ndarray, layers: int = INTERIOR_LAYERS,
+                    out: np.ndarray | None = None) -> np.ndarray:
     """h on free cells, ``−min(k, layers)·g`` on the k-th occupied layer (see the module).
 
     Args:
         h: (nx, ny, nz) Poisson solution, 0 on occupied cells.
         free: (nx, ny, nz) bool, the free cells of that solve.
-        layers: Number of graded occupied layers (≥ 1).
+        layers: Number of graded occupied layers, 1..100.
+        out: Optional (nx, ny, nz) C-contiguous float64 array to write into (not ``h``).
 
     Returns:
-        A new (nx, ny, nz) float64 array; equal to ``h`` where ``free``, ≤ 0 elsewhere.
+        ``out`` (or a new array): equal to ``h`` where ``free``, ≤ 0 elsewhere.
+
+    Raises:
+        InvalidParameterError: If ``layers`` is outside 1..100 or ``out`` does not fit.
     """
+    if int(layers) != layers or not 1 <= layers <= 100:
+        raise InvalidParameterError(f"layers must be an integer in [1, 100], got {layers}")
     h = np.ascontiguousarray(h, dtype=np.float64)
     free = np.ascontiguousarray(free, dtype=np.bool_)
+    if free.shape != h.shape:
+        raise InvalidParameterError(f"free has shape {free.shape}, h has shape {h.shape}")
+    if out is None:
+        out = np.empty_like(h)
+    elif (out.shape != h.shape or out.dtype != np.float64 or not out.flags.c_contiguous
+          or not out.flags.writeable or np.shares_memory(out, h)):
+        raise InvalidParameterError(
+            f"out must be a writeable C-contiguous float64 array of shape {h.shape} that does "
+            "not overlap h")
     label = np.empty(h.shape, dtype=np.int16)
-    _layers(free, int(layers), label)
+    _layers(free, int(layers) + 1, label)
     slope = float(_first_free_mean(h, label))
-    out = np.empty_like(h)
     _fill(h, label, max(slope, 0.0), int(layers), out)
     return out

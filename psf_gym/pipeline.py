@@ -4,6 +4,20 @@
 :class:`~psf_gym.field.SafetyFunction`, and rebuilds it from analytic shapes (exact
 inflation) or from a point cloud (distance-transform buffer). It knows nothing of
 simulators, so the same pipeline runs on a real arm fed by a depth camera.
+
+Warm tolerance. The filter's guarantees rest only on the h it is handed, never on how well
+h solves the Poisson equation: (i) Theorem 1 needs h <= 0 on every blocked cell, which every
+iterate has (the solver holds blocked cells at 0, the interior extension makes them
+negative), so h(y) > 0 still puts a free cell within the interpolation footprint of y;
+(ii) the sampled-data margin (``filter/margin.py``, checked by ``filter/certify.py``) uses
+the value and gradient of this h at the samples and gradient/Hessian bounds computed from
+this h's own differences (``field_bounds.py``); (iii) in moving scenes the wrapper sets
+``boundary_speed > 0``, so ∂h/∂t enters as ``min(finite difference, -boundary_speed·|∇h|)
+<= 0``: solve error in the finite difference can only make a row stricter, while safety
+over the hold period comes from the motion allowance in the inflation. A loose
+``warm_tol`` therefore changes how good the field is (gradient direction, where the h₀
+level lies), not whether a certified step is safe. ``benchmarks/bench_wrapper.py`` reports
+the step time and the error against a tight solve per tolerance.
 """
 
 from __future__ import annotations
@@ -83,13 +97,19 @@ class PSFPipeline:
             the samples' certified coverage radius, plus any motion allowance.
         border: Which grid faces are obstacles (see :func:`border_free_mask`).
         method: Poisson method for cold solves (``"multigrid"``, ``"sor"``, ``"torch"``).
-        tol: Relative residual of a cold solve.
-        warm_tol: Relative residual of a warm update.
+        tol: Relative residual of a cold solve, in (0, 1).
+        warm_tol: Relative residual of a warm update, in (0, 1). No certificate depends on
+            it (see the module docstring); it sets how closely the per-step field tracks the
+            exact solve. The default 1e-4 costs 3 warm cycles per step in the dynamic scene,
+            3e-3 (the windowed local update's threshold) 2 and 1e-2 usually 1.
         forcing: Poisson forcing f < 0.
         interior_layers: Occupied cell layers given negative values (see
             :mod:`psf_gym.interior`) so that ∇h inside the buffer points back to free space;
             0 (default) keeps the solver's zeros. Scenes with moving obstacles need it
             (``PSFSafetyWrapper`` uses :data:`~psf_gym.interior.INTERIOR_LAYERS` there).
+        skip_unchanged: When a warm build's free mask equals the previous one and that solve
+            converged, reuse its h (∂h/∂t = 0, the field's cached bounds kept): the solve
+            would return it unchanged.
     """
 
     def __init__(
@@ -103,6 +123,7 @@ class PSFPipeline:
         warm_tol: float = 1e-4,
         forcing: float = -1.0,
         interior_layers: int = 0,
+        skip_unchanged: bool = True,
     ) -> None:
         if not np.isfinite(clearance) or clearance < 0:
             raise InvalidParameterError(
@@ -112,6 +133,10 @@ class PSFPipeline:
         self.clearance = float(clearance)
         self.margin = discretization_margin(grid.spacing)
         self.border = _border_faces(border)
+        for name, value in (("tol", tol), ("warm_tol", warm_tol)):
+            if not 0.0 < value < 1.0:
+                raise InvalidParameterError(
+                    f"{name} must be a relative residual in (0, 1), got {value}")
         self.method, self.tol, self.warm_tol, self.forcing = method, tol, warm_tol, forcing
         if int(interior_layers) != interior_layers or not 0 <= interior_layers <= 100:
             raise InvalidParameterError(
@@ -120,6 +145,8 @@ class PSFPipeline:
         self.psf: SafetyFunction | None = None
         self.free: np.ndarray | None = None
         self._solution: np.ndarray | None = None  # the solver's h (0 on occupied cells)
+        self._met_tol, self._residual = float("inf"), float("nan")
+        self.skip_unchanged = bool(skip_unchanged)
         self._border_mask: dict[float, np.ndarray] = {}
 
     @property
@@ -178,20 +205,32 @@ class PSFPipeline:
                 "use a smaller eps, a finer resolution or fewer obstacles"
             )
         warm = self.psf is not None
-        initial = self._solution if warm else None
+        if (warm and self.skip_unchanged and self._met_tol <= self.warm_tol
+                and np.array_equal(free, self.free)):
+            # Same free set and forcing, h already within warm_tol: a solve would return it.
+            self.psf.update(self.psf.h, t)
+            t3 = time.perf_counter()
+            return BuildTimes((t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3, 0.0, 0,
+                              self._residual)
         res = solve(
             free,
             self.grid.spacing,
             forcing=self.forcing,
-            initial=initial,
+            initial=self._solution if warm else None,
             tol=self.warm_tol if warm else self.tol,
             method=self.method,
         )
         t3 = time.perf_counter()
         self._solution = res.h
+        self._residual = float(res.residual)
+        self._met_tol = self.warm_tol if warm else self.tol
+        if not res.converged:
+            self._met_tol = float("inf")
         h = extend_interior(res.h, free, self.interior_layers) if self.interior_layers else res.h
         if warm:
-            self.psf.update(h, t)
+            # A fresh extension is handed over without a copy; the solver's own h stays the
+            # next warm start, so the field gets a copy of that one.
+            self.psf.update(h, t, copy=not self.interior_layers)
         else:
             self.psf = SafetyFunction(self.grid, h, t=t)
         self.free = free
@@ -207,3 +246,4 @@ class PSFPipeline:
         self.psf = None
         self.free = None
         self._solution = None
+        self._met_tol, self._residual = float("inf"), float("nan")

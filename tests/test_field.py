@@ -244,3 +244,64 @@ def test_block_cache_is_dropped_on_update():
     g1, m1 = psf.local_bounds(np.array([[0.2, 0.2, 0.2]]), np.array([0.05]))
     # a lone peak: a first difference of 0.04 along every axis
     assert g1[0] == pytest.approx(np.sqrt(3.0) * 0.04 / grid.spacing) and m1[0] > 0.0
+
+
+def _bits(a):
+    return np.ascontiguousarray(a).view(np.int64)
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.booleans())
+def test_fast_kernel_equals_the_reference_kernel_bit_for_bit(seed, with_rate):
+    from psf_gym._field_kernels import _eval_range, _fast_range
+
+    rng = np.random.default_rng(seed)
+    h = _smooth_random(rng)
+    h[rng.random(GRID.shape) < 0.3] = 0.0  # zeros and negative samples: signed-zero cases
+    r = rng.normal(size=GRID.shape)
+    n = 300
+    # interior, near-face, outside and far-outside points, a few non-finite rows
+    y = np.concatenate([_interior(rng, n // 3), _on_faces(rng, n // 3),
+                        rng.uniform(GRID.lower - 0.3, GRID.upper + 0.3, (n - 2 * (n // 3), 3))])
+    y[rng.integers(0, n, 3), rng.integers(0, 3, 3)] = np.nan
+    out = [(np.empty(n), np.empty((n, 3)), np.empty(n)) for _ in range(2)]
+    bad = [k(h, r, with_rate, GRID.lower, 1.0 / GRID.spacing, y, *o, 0, n)
+           for k, o in zip((_eval_range, _fast_range), out, strict=True)]
+    assert bad[0] == bad[1] == np.isnan(y).any(axis=1).sum()
+    for a, b in zip(out[0][:2 + with_rate], out[1][:2 + with_rate], strict=True):
+        np.testing.assert_array_equal(_bits(a), _bits(b))
+
+
+def test_update_with_the_same_samples_keeps_h_and_cache_and_zeroes_the_rate():
+    rng = np.random.default_rng(8)
+    sf = SafetyFunction(GRID, _smooth_random(rng))
+    sf.update(_smooth_random(rng), 1.0)
+    h = sf.h
+    cache = sf.block_bounds()
+    gb = sf.gradient_bound()
+    sf.update(sf.h, 1.5)
+    assert sf.h is h and sf.t == 1.5 and sf.block_bounds() is cache
+    assert sf.gradient_bound() == gb and sf.dhdt_bound() == 0.0
+    assert np.all(sf.query(_interior(rng, 50)).dhdt == 0.0)
+
+
+def test_update_without_copy_adopts_the_array_and_never_overwrites_a_held_rate():
+    rng = np.random.default_rng(9)
+    h0 = _smooth_random(rng)
+    sf = SafetyFunction(GRID, h0)
+    h1 = h0 + 1.0
+    sf.update(h1, 0.5, copy=False)
+    assert sf.h is h1 and not h1.flags.writeable
+    held = sf.dhdt_field  # a caller's reference: the next update must not reuse it
+    np.testing.assert_allclose(held, 2.0)
+    sf.update(h1 + 3.0, 1.0)
+    np.testing.assert_allclose(held, 2.0)
+    np.testing.assert_allclose(sf.dhdt_field, 6.0)
+    with pytest.raises(InvalidParameterError, match="copy=False"):
+        sf.update(np.asfortranarray(h0), 2.0, copy=False)
+    with pytest.raises(InvalidParameterError, match="copy=False"):
+        sf.update(h0.astype(np.float32), 2.0, copy=False)
+    bad = h0.copy()
+    bad[2, 2, 2] = np.inf
+    with pytest.raises(InvalidInputError, match="h_new contains 1 non-finite"):
+        sf.update(bad, 2.0, copy=False)

@@ -73,3 +73,43 @@ def test_pipeline_rejects_bad_layer_counts():
         PSFPipeline(grid, 0.1, interior_layers=-1)
     with pytest.raises(InvalidParameterError, match="interior_layers"):
         PSFPipeline(grid, 0.1, interior_layers=2.5)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 12))
+def test_layers_are_the_capped_city_block_distance(seed, layers):
+    from scipy import ndimage
+
+    from psf_gym.interior import _layers
+
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(v) for v in rng.integers(1, 14, 3))
+    free = rng.random(shape) < rng.uniform(0.02, 0.6)
+    free.flat[rng.integers(0, free.size)] = True
+    label = np.empty(shape, dtype=np.int16)
+    _layers(free, layers + 1, label)
+    exact = ndimage.distance_transform_cdt(~free, metric="taxicab")
+    np.testing.assert_array_equal(label, np.minimum(exact, layers + 1))
+
+
+def test_slope_is_the_mean_of_the_first_free_layer_and_out_is_filled():
+    rng = np.random.default_rng(3)
+    free = rng.random((9, 8, 7)) < 0.6
+    h = np.where(free, rng.uniform(0.1, 1.0, free.shape), 0.0)
+    occ = np.pad(~free, 1, constant_values=False)  # outside the grid does not count
+    near = np.zeros_like(free)
+    for a in range(3):
+        for s in (-1, 1):
+            near |= np.roll(occ, s, axis=a)[1:-1, 1:-1, 1:-1]
+    g = h[free & near].mean()
+    out = np.full(h.shape, np.nan)
+    got = extend_interior(h, free, layers=2, out=out)
+    assert got is out
+    np.testing.assert_array_equal(out[free], h[free])
+    assert set(np.round(out[~free] / -g, 9)) <= {1.0, 2.0}
+    with pytest.raises(InvalidParameterError, match="out must be"):
+        extend_interior(h, free, out=h)
+    with pytest.raises(InvalidParameterError, match="out must be"):
+        extend_interior(h, free, out=np.empty((9, 8, 6)))
+    with pytest.raises(InvalidParameterError, match="layers"):
+        extend_interior(h, free, layers=0)

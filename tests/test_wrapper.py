@@ -175,3 +175,33 @@ def test_stable_baselines3_trains_through_the_wrapper(algo, vec):
                     **kwargs)
     model.learn(64)
     venv.close()
+
+
+def test_pipeline_skips_an_unchanged_free_set_and_never_reuses_a_held_field():
+    from psf_gym.geometry import Sphere
+    from psf_gym.grid import VoxelGrid
+    from psf_gym.pipeline import PSFPipeline
+
+    grid = VoxelGrid((-1, -1, 0), (1, 1, 2), (30, 30, 30))
+    pipe = PSFPipeline(grid, 0.05, interior_layers=8, warm_tol=3e-3)
+    pipe.build_from_shapes([Sphere([0.0, 0.0, 1.0], 0.2)], t=0.0)
+    moved = pipe.build_from_shapes([Sphere([0.1, 0.0, 1.0], 0.2)], t=0.01)
+    assert moved.iterations > 0 and moved.residual <= 3e-3
+    held, held_copy = pipe.psf.h, pipe.psf.h.copy()
+    same = pipe.build_from_shapes([Sphere([0.1, 0.0, 1.0], 0.2)], t=0.02)
+    assert same.iterations == 0 and pipe.psf.h is held and pipe.psf.t == 0.02
+    assert np.all(pipe.psf.dhdt_field == 0.0)
+    for k in range(3):  # later builds must leave a caller's h untouched
+        pipe.build_from_shapes([Sphere([0.1 + 0.05 * (k + 1), 0.0, 1.0], 0.2)], t=0.03 + k)
+    np.testing.assert_array_equal(held, held_copy)
+    fresh = PSFPipeline(grid, 0.05, interior_layers=8)
+    fresh.build_from_shapes([Sphere([0.25, 0.0, 1.0], 0.2)], t=0.0)
+    np.testing.assert_allclose(pipe.psf.h, fresh.psf.h, atol=3e-3 * np.abs(fresh.psf.h).max())
+    with pytest.raises(InvalidParameterError, match="warm_tol"):
+        PSFPipeline(grid, 0.05, warm_tol=0.0)
+
+
+def test_warm_tol_reaches_the_pipeline():
+    e = PSFSafetyWrapper(gym.make(DYNAMIC), resolution=0.04, warm_tol=3e-3)
+    assert e.pipeline.warm_tol == 3e-3
+    e.close()

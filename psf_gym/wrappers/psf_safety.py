@@ -68,6 +68,9 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             filter keeps h ≥ h₀ instead of h ≥ 0, because near h = 0 the C¹ field flattens
             (|∇h| → 0) and no velocity can outrun an approaching obstacle with a certified
             sampled-data margin; at h₀ an escape still exists.
+        warm_tol: Relative residual of the per-step warm Poisson update in scenes with
+            moving obstacles (see :class:`~psf_gym.pipeline.PSFPipeline`: no certificate
+            depends on it; looser is faster and changes the field slightly).
     """
 
     def __init__(
@@ -86,13 +89,14 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         poisson_method: str = "multigrid",
         exclude_links: tuple[str, ...] | None = None,
         filter_kwargs: dict | None = None,
+        warm_tol: float = 1e-4,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self, eps=eps, resolution=resolution, alpha=alpha, solver=solver,
             occupancy=occupancy, enabled=enabled, intervention_penalty=intervention_penalty,
             on_invalid_action=on_invalid_action, robustness=robustness, border=border,
             poisson_method=poisson_method, exclude_links=exclude_links,
-            filter_kwargs=filter_kwargs,
+            filter_kwargs=filter_kwargs, warm_tol=warm_tol,
         )
         gym.Wrapper.__init__(self, env)
         if occupancy not in OCCUPANCY_SOURCES:
@@ -128,7 +132,7 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         # ∇h there points back out (see psf_gym.interior).
         self.pipeline = PSFPipeline(
             self.grid, self.samples.coverage_radius, border=border, method=poisson_method,
-            interior_layers=INTERIOR_LAYERS if self.moving else 0,
+            interior_layers=INTERIOR_LAYERS if self.moving else 0, warm_tol=warm_tol,
         )
         self.v_max = np.minimum(
             np.asarray(base.max_joint_velocity, dtype=np.float64), np.asarray(self.robot.v_max)

@@ -84,7 +84,9 @@ def test_train_config_defaults_and_out_name():
     "kwargs, match",
     [({"algo": "dqn"}, "unknown algo 'dqn'"), ({"filter": "maybe"}, "unknown filter"),
      ({"timesteps": 0}, "timesteps must be > 0"), ({"net_arch": ()}, "net_arch"),
-     ({"vec_env": "ray"}, "unknown vec_env")],
+     ({"vec_env": "ray"}, "unknown vec_env"),
+     ({"algo": "td3", "target_entropy": -3.0}, "target_entropy applies to --algo sac"),
+     ({"target_entropy": float("nan")}, "must be finite")],
 )
 def test_train_config_rejects_bad_values(kwargs, match):
     with pytest.raises((UnknownOptionError, InvalidParameterError), match=match):
@@ -124,9 +126,24 @@ def test_hyperparameters_fit_small_budgets():
     assert hp["n_steps"] == 128 and (hp["n_steps"] * 2) % hp["batch_size"] == 0
     hp = hyperparameters(C.TrainConfig(algo="sac", timesteps=400))
     assert hp["learning_starts"] == 40 and hp["buffer_size"] == 1000
+    assert "target_entropy" not in hp  # SB3's default, -dim(A)
+    hp = hyperparameters(C.TrainConfig(algo="sac", target_entropy=-9.0))
+    assert hp["target_entropy"] == -9.0
     hp = hyperparameters(C.TrainConfig(algo="td3", learning_rate=1e-4, gamma=0.9))
     assert hp["learning_rate"] == 1e-4 and hp["gamma"] == 0.9
     assert hp["policy_kwargs"]["net_arch"] == [128, 128]
+
+
+def test_train_env_kwargs_pass_only_what_differs_from_the_registered_env():
+    from psf_gym.agents.train import train_env_kwargs
+
+    assert train_env_kwargs(C.TrainConfig()) is None
+    cfg = C.TrainConfig(control_dt=0.02, terminate_on_success=False)
+    assert train_env_kwargs(cfg) == {"control_dt": 0.02, "terminate_on_success": False}
+    from psf_gym.agents.cli import build_parser
+
+    ns = build_parser().parse_args(["train", "--no-terminate-on-success"])
+    assert C.from_args(C.TrainConfig, ns).terminate_on_success is False
 
 
 # --- env chain --------------------------------------------------------------------------

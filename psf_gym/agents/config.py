@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from typing import Any, get_type_hints
 
@@ -82,6 +83,10 @@ class TrainConfig:
     n_steps: int | None = _opt(None, "ppo rollout length per env")
     train_freq: int | None = _opt(None, "sac/td3: env steps (per env) between updates (default 1)")
     gradient_steps: int | None = _opt(None, "sac/td3: gradient steps per update (default 1)")
+    target_entropy: float | None = _opt(
+        None, "sac: entropy target of the automatic temperature [nats] (default -dim(A)); lower "
+        "makes the learned mean carry the behaviour rather than the exploration noise"
+    )
     max_minutes: float | None = _opt(
         None, "wall-clock training budget [min]: stop (and save) once it is spent"
     )
@@ -97,6 +102,11 @@ class TrainConfig:
     )
     control_dt: float | None = _opt(
         None, "control period of the env [s] (default: the env's, 0.01 for the FR3 envs)"
+    )
+    terminate_on_success: bool = _opt(
+        True, "end a training episode when the goal is reached (--no-terminate-on-success runs "
+        "it to the time limit, so the policy also learns to stay at the goal; evaluation always "
+        "ends at the goal)"
     )
     torch_threads: int = _opt(1, "torch intra-op threads (1 is fastest for small nets)")
     device: str = _opt("cpu", "torch device")
@@ -117,6 +127,13 @@ class TrainConfig:
             resolution=self.resolution, max_episode_steps=self.max_episode_steps,
             torch_threads=self.torch_threads, control_dt=self.control_dt,
         )
+        if self.target_entropy is not None and (
+            self.algo != "sac" or not math.isfinite(self.target_entropy)
+        ):
+            raise InvalidParameterError(
+                f"target_entropy applies to --algo sac and must be finite, got "
+                f"{self.target_entropy} with --algo {self.algo}"
+            )
         if self.learning_starts is not None and self.learning_starts < 0:
             raise InvalidParameterError(f"learning_starts must be >= 0, got {self.learning_starts}")
         if self.intervention_penalty < 0:

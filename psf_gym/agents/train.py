@@ -73,7 +73,19 @@ def hyperparameters(cfg: TrainConfig) -> dict[str, Any]:
             train_freq=cfg.train_freq or 1,
             gradient_steps=cfg.gradient_steps or 1,
         )
+        if cfg.target_entropy is not None:
+            hp["target_entropy"] = float(cfg.target_entropy)
     return hp
+
+
+def train_env_kwargs(cfg: TrainConfig) -> dict[str, Any] | None:
+    """``gym.make`` keyword arguments of the training envs (None: the registered defaults)."""
+    kwargs: dict[str, Any] = {}
+    if cfg.control_dt is not None:
+        kwargs["control_dt"] = cfg.control_dt
+    if not cfg.terminate_on_success:
+        kwargs["terminate_on_success"] = False
+    return kwargs or None
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
@@ -106,7 +118,7 @@ def train(cfg: TrainConfig) -> TrainResult:
         cfg.env, cfg.n_envs, filter=cfg.filter, seed=cfg.seed, vec_env=cfg.vec_env,
         max_episode_steps=cfg.max_episode_steps, wrapper_kwargs=wrapper_kwargs,
         action_space=cfg.action_space,
-        env_kwargs={"control_dt": cfg.control_dt} if cfg.control_dt is not None else None,
+        env_kwargs=train_env_kwargs(cfg),
     )
     try:
         hp = hyperparameters(cfg)

@@ -16,8 +16,8 @@ cells is 0 (always the case with ``buffer(..., border=True)``); otherwise the sp
 C¹ to 0 within one cell beyond the face.
 
 The compiled kernels live in :mod:`psf_gym._field_kernels`: ``evaluate``/``query`` run its
-fast path, bit for bit equal to the reference kernel ``_eval_range`` that
-:mod:`psf_gym.filter.fused` calls.
+fast path ``_fast_range`` (which :mod:`psf_gym.filter.fused` inlines too), bit for bit equal
+to the reference kernel ``_eval_range``.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-# _eval_range is the reference kernel psf_gym.filter.fused calls; re-exported from here.
+# _eval_range is the reference kernel (tests, benchmarks); re-exported from here.
 from psf_gym._field_kernels import (
     _difference,
     _difference_bounds,

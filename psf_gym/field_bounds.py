@@ -92,46 +92,53 @@ def _scan(h, lo, hi, out):
 
 
 @nb.njit(cache=True, fastmath=False)
-def _box_bounds(h, blocks, filled, lower, inv, points, radius, grad_out, hess_out, wide):
+def _fill_block(h, blocks, bi, bj, bk):
+    """Scan block (bi, bj, bk) into ``blocks`` once (only the first box touching it)."""
+    lo, hi, acc = np.empty(3, np.int64), np.empty(3, np.int64), np.empty(9)
+    lo[0], lo[1], lo[2] = bi * BLOCK - _PAD, bj * BLOCK - _PAD, bk * BLOCK - _PAD
+    for a in range(3):
+        hi[a] = lo[a] + BLOCK - 1
+    _scan(h, lo, hi, acc)
+    blocks[bi, bj, bk, :] = acc  # maxima of |differences|: >= 0, which marks it filled
+
+
+@nb.njit(cache=True, fastmath=False)
+def _box_bounds(h, blocks, lower, inv, points, radius, grad_out, hess_out, wide):
     """Per-box (|∇h| bound, Hessian bound); ``wide[n]`` set where the box has too many blocks."""
-    nmax = np.array(h.shape, dtype=np.float64)
-    b_lo = np.empty(3, np.int64)
-    b_hi = np.empty(3, np.int64)
-    c_lo = np.empty(3, np.int64)
-    c_hi = np.empty(3, np.int64)
-    acc = np.empty(9)
+    nx, ny, nz = h.shape
     for n in range(points.shape[0]):
         r = radius[n] * inv
-        count = 1
-        for a in range(3):
-            u = (points[n, a] - lower[a]) * inv - 0.5
-            ulo = min(max(u - r, -3.0), nmax[a] + 2.0)
-            uhi = min(max(u + r, -3.0), nmax[a] + 2.0)
-            lo = math.floor(ulo + 0.5) - 1
-            hi = math.floor(uhi + 0.5) + 1
-            b_lo[a] = (lo + _PAD) // BLOCK
-            b_hi[a] = (hi + _PAD) // BLOCK
-            count *= b_hi[a] - b_lo[a] + 1
-        wide[n] = count > MAX_BLOCKS
+        # block range per axis, written out: this loop runs once per sample and call
+        u = (points[n, 0] - lower[0]) * inv - 0.5
+        i0 = (math.floor(min(max(u - r, -3.0), nx + 2.0) + 0.5) - 1 + _PAD) // BLOCK
+        i1 = (math.floor(min(max(u + r, -3.0), nx + 2.0) + 0.5) + 1 + _PAD) // BLOCK
+        u = (points[n, 1] - lower[1]) * inv - 0.5
+        j0 = (math.floor(min(max(u - r, -3.0), ny + 2.0) + 0.5) - 1 + _PAD) // BLOCK
+        j1 = (math.floor(min(max(u + r, -3.0), ny + 2.0) + 0.5) + 1 + _PAD) // BLOCK
+        u = (points[n, 2] - lower[2]) * inv - 0.5
+        k0 = (math.floor(min(max(u - r, -3.0), nz + 2.0) + 0.5) - 1 + _PAD) // BLOCK
+        k1 = (math.floor(min(max(u + r, -3.0), nz + 2.0) + 0.5) + 1 + _PAD) // BLOCK
+        wide[n] = (i1 - i0 + 1) * (j1 - j0 + 1) * (k1 - k0 + 1) > MAX_BLOCKS
         if wide[n]:
             continue
-        d = np.zeros(9)
-        for bi in range(b_lo[0], b_hi[0] + 1):
-            for bj in range(b_lo[1], b_hi[1] + 1):
-                for bk in range(b_lo[2], b_hi[2] + 1):
-                    if not filled[bi, bj, bk]:
-                        c_lo[0], c_lo[1], c_lo[2] = (bi * BLOCK - _PAD, bj * BLOCK - _PAD,
-                                                     bk * BLOCK - _PAD)
-                        for a in range(3):
-                            c_hi[a] = c_lo[a] + BLOCK - 1
-                        _scan(h, c_lo, c_hi, acc)
-                        blocks[bi, bj, bk, :] = acc
-                        filled[bi, bj, bk] = True
-                    for c in range(9):
-                        d[c] = max(d[c], blocks[bi, bj, bk, c])
-        grad_out[n] = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2) * inv
-        hess_out[n] = math.sqrt(d[3] ** 2 + d[4] ** 2 + d[5] ** 2
-                                + 2.0 * (d[6] ** 2 + d[7] ** 2 + d[8] ** 2)) * inv * inv
+        d0 = d1 = d2 = d3 = d4 = d5 = d6 = d7 = d8 = 0.0
+        for bi in range(i0, i1 + 1):
+            for bj in range(j0, j1 + 1):
+                for bk in range(k0, k1 + 1):
+                    if blocks[bi, bj, bk, 0] < 0.0:  # not filled yet
+                        _fill_block(h, blocks, bi, bj, bk)
+                    d0 = max(d0, blocks[bi, bj, bk, 0])
+                    d1 = max(d1, blocks[bi, bj, bk, 1])
+                    d2 = max(d2, blocks[bi, bj, bk, 2])
+                    d3 = max(d3, blocks[bi, bj, bk, 3])
+                    d4 = max(d4, blocks[bi, bj, bk, 4])
+                    d5 = max(d5, blocks[bi, bj, bk, 5])
+                    d6 = max(d6, blocks[bi, bj, bk, 6])
+                    d7 = max(d7, blocks[bi, bj, bk, 7])
+                    d8 = max(d8, blocks[bi, bj, bk, 8])
+        grad_out[n] = math.sqrt(d0 ** 2 + d1 ** 2 + d2 ** 2) * inv
+        hess_out[n] = math.sqrt(d3 ** 2 + d4 ** 2 + d5 ** 2
+                                + 2.0 * (d6 ** 2 + d7 ** 2 + d8 ** 2)) * inv * inv
 
 
 class BlockBounds:
@@ -149,18 +156,19 @@ class BlockBounds:
         self._lower = np.ascontiguousarray(lower, dtype=np.float64)
         self._inv = 1.0 / float(spacing)
         nb_ = tuple(-(-(n + 2 * _PAD) // BLOCK) for n in self._h.shape)
-        self._blocks = np.empty((*nb_, 9))
-        self._filled = np.zeros(nb_, dtype=np.bool_)
+        # -1 marks a block not computed yet (filled ones hold maxima of |differences| >= 0),
+        # so a box query reads one array
+        self._blocks = np.full((*nb_, 9), -1.0)
 
-    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
-        """(h, blocks, filled, lower, 1/spacing): the arguments of :func:`_box_bounds` for
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(h, blocks, lower, 1/spacing): the arguments of :func:`_box_bounds` for
         compiled callers that fuse the box query (they fill the cache in place)."""
-        return self._h, self._blocks, self._filled, self._lower, self._inv
+        return self._h, self._blocks, self._lower, self._inv
 
     @property
     def filled_blocks(self) -> int:
         """Number of blocks computed so far."""
-        return int(self._filled.sum())
+        return int(np.count_nonzero(self._blocks[..., 0] >= 0.0))
 
     def box_bounds(self, points: np.ndarray, radius: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -175,6 +183,6 @@ class BlockBounds:
         rad = np.ascontiguousarray(radius, dtype=np.float64)
         n = pts.shape[0]
         grad, hess, wide = np.empty(n), np.empty(n), np.empty(n, dtype=np.bool_)
-        _box_bounds(self._h, self._blocks, self._filled, self._lower, self._inv, pts, rad,
+        _box_bounds(self._h, self._blocks, self._lower, self._inv, pts, rad,
                     grad, hess, wide)
         return grad, hess, wide

@@ -231,3 +231,97 @@ def test_grown_distances_are_the_matrix_exponential(seed, n, dt):
     d = np.linalg.norm(jac[0], axis=0) * s
     expected = scipy.linalg.expm(B * dt) @ d
     np.testing.assert_allclose(dbar[0], expected, rtol=1e-12, atol=1e-15)
+
+
+def test_updated_field_is_reread_by_the_fused_path(scene, monkeypatch):
+    """The fused step caches a field's arrays and bounds per coefficient array: an update
+    (new arrays, new block cache, a ∂h/∂t) must be seen by the very next call."""
+    robot, samples, psf, states = scene
+    moved = pickle.loads(pickle.dumps(psf))
+    fused, ref = SafetyFilter(robot, samples, dt=DT), SafetyFilter(robot, samples, dt=DT)
+    q, v = states[3]
+    before = fused.filter(q, v, moved)
+    moved.update(np.roll(moved.h, 1, axis=0), moved.t + 0.05)  # the scene shifts by a cell
+    with monkeypatch.context() as m:
+        _no_reference(m)
+        after = fused.filter(q, v, moved)
+    _same(after, ref.filter(q, v, moved, reference=True))
+    assert not np.array_equal(after.h, before.h)
+
+
+def test_filter_buffers_are_views_of_the_arena(scene):
+    robot, samples, _, _ = scene
+    f = SafetyFilter(robot, samples, dt=DT)
+    fb = f._fused._args[0]
+    qp = f.builder.qp
+    for a in (f._h, f._dhdt, f._margin, f.cbf.dbar, f.cbf.nominal, qp.A, qp.blower, qp.f,
+              f.builder._x, f._fused.jac):
+        assert np.shares_memory(a, fb)
+    assert np.shares_memory(qp.lo, qp.blower) and f.solver.template is qp
+
+
+def test_arena_views_hold_the_arrays():
+    from psf_gym.errors import FilterError
+    from psf_gym.filter.arena import Arena, view1, view2, view3
+
+    rng = np.random.default_rng(0)
+    arrays = [rng.normal(size=(2, 3, 4)), np.arange(5), rng.normal(size=(3, 2)),
+              rng.uniform(size=(4, 3)) > 0.5, np.zeros(0), rng.normal(size=7)]
+    arena = Arena(arrays)
+    for a, v in zip(arrays, arena.views, strict=True):
+        assert v.dtype == a.dtype and v.shape == a.shape
+        np.testing.assert_array_equal(v, a)
+    fb, ib, bb = arena.buffers
+    lay = arena.layout
+    np.testing.assert_array_equal(view3(fb, lay, 0), arrays[0])
+    np.testing.assert_array_equal(view1(ib, lay, 1), arrays[1])
+    np.testing.assert_array_equal(view2(fb, lay, 2), arrays[2])
+    np.testing.assert_array_equal(view2(bb, lay, 3), arrays[3])
+    np.testing.assert_array_equal(view1(fb, lay, 5), arrays[5])
+    view1(fb, lay, 5)[:] = 1.0  # kernel views write through to the Python views
+    assert np.all(arena.views[5] == 1.0)
+    with pytest.raises(FilterError, match="float32"):
+        Arena([np.zeros(3, dtype=np.float32)])
+    with pytest.raises(FilterError, match="ndim 4"):
+        Arena([np.zeros((1, 1, 1, 1))])
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_point_kinematics_into_is_point_kinematics(scene, seed):
+    from psf_gym.robot.kinematics import point_kinematics, point_kinematics_into
+
+    robot, samples, _, _ = scene
+    q = np.random.default_rng(seed).uniform(robot.q_min, robot.q_max)
+    args = robot.kernel_arguments(samples)
+    pos, jac, status = point_kinematics(q, *args, True)
+    out, jout = np.full(pos.shape, np.nan), np.full(jac.shape, np.nan)
+    assert status == 0 and point_kinematics_into(q, *args, out, jout) == 0
+    np.testing.assert_array_equal(out, pos)
+    np.testing.assert_array_equal(jout, jac)
+    q[2] = np.nan
+    assert point_kinematics_into(q, *args, out, jout) == 1
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), scale=st.floats(0.0, 1.0))
+def test_margin_free_lower_bound_never_exceeds_the_exact_violation(scene, seed, scale):
+    """The fused check of v_nom skips the margins when the rows without them already fail:
+    valid only if that bound is never above the exact violation."""
+    from psf_gym.filter.certify import exact_violation, violation_lower_bound
+
+    robot, samples, psf, states = scene
+    f, _ = _filters(robot, samples)
+    rng = np.random.default_rng(seed)
+    q, _ = states[seed % len(states)]
+    f.filter(q, rng.uniform(-1.0, 1.0, robot.nq) * robot.v_max, psf)  # fills the QP
+    qp, r0, m = f.builder.qp, f._rows.start, f._h.shape[0]
+    x = f.builder.lift(rng.uniform(-scale, scale, robot.nq) * robot.v_max).copy()
+    s = qp.layout.s
+    lb = violation_lower_bound(qp.A, qp.lower, qp.upper, qp.lo, qp.hi, x, r0, r0 + m, s)
+    margin = np.empty(m)
+    exact = exact_violation(qp.A, qp.lower, qp.upper, qp.lo, qp.hi, x, r0, r0 + m, s,
+                            f._fused._jb, f._fused._gb, f.cbf.support, f.cbf.dbar, DT,
+                            f._fused.hess, f._fused.grad_bound, 0.0, margin)
+    assert np.all(margin >= 0.0)
+    assert lb <= exact

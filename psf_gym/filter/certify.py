@@ -3,7 +3,7 @@
 The QP's CBF rows carry the sampled-data margin through the speed scale s with a coefficient
 that is exact only at one reference velocity (:class:`~psf_gym.filter.constraints.SampleCBF`).
 Whatever the solver returns is therefore re-checked here with the margin (dt/2)·K_i(v) of
-:func:`~psf_gym.filter.margin.candidate_at` at that very velocity: only a velocity these
+:func:`~psf_gym.filter.margin.candidate_curvature` at that very velocity: only a velocity these
 kernels certify is ever returned as safe.
 """
 
@@ -12,7 +12,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from psf_gym.filter.margin import candidate_at
+from psf_gym.filter.margin_kernels import candidate_all, gradient_norms
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -23,7 +23,14 @@ def exact_violation(A, lower, upper, lo, hi, x, r0, r1, scol, jac, gradient, sup
     their s column (written to ``margin``); ≤ 0 means x is certified. ``hess`` and
     ``grad_bound`` are per row (M,)."""
     n = jac.shape[2]
-    v = x[:n]
+    if scol >= 0:
+        gn = np.empty(r1 - r0)
+        gradient_norms(gradient, gn)
+        candidate_all(jac, support, dbar, gn, x[:n], dt, hess, grad_bound, dhdt_lip, margin)
+        for i in range(r1 - r0):
+            margin[i] = 0.5 * dt * margin[i]
+    else:
+        margin[:] = 0.0
     worst = -np.inf
     for j in range(x.shape[0]):
         worst = max(worst, lo[j] - x[j], x[j] - hi[j])
@@ -34,15 +41,28 @@ def exact_violation(A, lower, upper, lo, hi, x, r0, r1, scol, jac, gradient, sup
             if not (cbf and j == scol):
                 s += A[r, j] * x[j]
         if cbf and scol >= 0:
-            i = r - r0
-            gn = np.sqrt(gradient[i, 0] ** 2 + gradient[i, 1] ** 2 + gradient[i, 2] ** 2)
-            mg = 0.5 * dt * candidate_at(jac, i, support, dbar, gn, v, dt, hess[i],
-                                         grad_bound[i], dhdt_lip)
-            margin[i] = mg
-            s -= mg
-        elif cbf:
-            margin[r - r0] = 0.0
+            s -= margin[r - r0]
         worst = max(worst, lower[r] - s, s - upper[r])
+    return worst
+
+
+@nb.njit(cache=True, fastmath=False)
+def violation_lower_bound(A, lower, upper, lo, hi, x, r0, r1, scol):
+    """A lower bound of :func:`exact_violation` at x without any margin: every bound and
+    row exactly, the CBF rows r0:r1 by their lower side without the margin (and without
+    their s column). The margin is ≥ 0 and only lowers those rows' left-hand side, and
+    each sum is taken in the same order, so a result > 0 proves (in floating point too)
+    that x is not certified, for the price of the row products alone."""
+    worst = -np.inf
+    for j in range(x.shape[0]):
+        worst = max(worst, lo[j] - x[j], x[j] - hi[j])
+    for r in range(A.shape[0]):
+        s = 0.0
+        cbf = r0 <= r < r1
+        for j in range(x.shape[0]):
+            if not (cbf and j == scol):
+                s += A[r, j] * x[j]
+        worst = max(worst, lower[r] - s) if cbf else max(worst, lower[r] - s, s - upper[r])
     return worst
 
 

@@ -18,7 +18,14 @@ from psf_gym.filter.base import (
     VariableLayout,
 )
 from psf_gym.filter.certify import _certify, exact_violation
-from psf_gym.filter.margin import candidate_at, margin_at
+from psf_gym.filter.margin_kernels import (
+    acceleration_all,
+    axis_distances,
+    candidate_all,
+    coefficients_all,
+    gradient_norms,
+    grown_all,
+)
 
 
 class VelocityLimit(BoxConstraint):
@@ -145,7 +152,6 @@ def _cbf_rows(value, gradient, dhdt, jac, alpha, eps0, support, dt, hess, grad_b
         vb[j] = max(abs(v_lo[j]), abs(v_hi[j]))
         if v_ref.shape[0] == n and vb[j] > 0.0:
             s_ref = max(s_ref, abs(v_ref[j]) / vb[j])
-    k, d, term, db, cc = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     for i in range(m):
         r = row + i
         g2 = 0.0
@@ -156,23 +162,29 @@ def _cbf_rows(value, gradient, dhdt, jac, alpha, eps0, support, dt, hess, grad_b
             g2 += g * g
         lower[r] = -alpha[i] * value[i] - dhdt[i] + eps0 * g2 + const
         upper[r] = 1e30
-        if scol >= 0:
-            gnorm = np.sqrt(gradient[i, 0] ** 2 + gradient[i, 1] ** 2 + gradient[i, 2] ** 2)
-            margin_at(jac, i, support, gnorm, vb, dt, hess[i], grad_bound[i], dhdt_lip, k, d,
-                      term, db, cc)
-            total = 0.0
-            for j in range(n):
-                total += k[j] * vb[j]
-                dbar[i, j], c[i, j] = db[j], cc[j]
-            secant[i] = 0.5 * dt * total
-            # K(v) grows ~s² along v_ref, so K(v_ref)/s_ref per unit s is exact at v_ref;
-            # with no nominal speed there is no reference: the secant is the only choice
-            nominal[i] = secant[i]
-            if s_ref > 0.0:
-                kref = candidate_at(jac, i, support, dbar, gnorm, v_ref, dt, hess[i],
-                                    grad_bound[i], dhdt_lip)
-                nominal[i] = 0.5 * dt * kref / s_ref
-            A[r, scol] = -nominal[i]
+    if scol < 0:
+        return
+    gnorm, k = np.empty(m), np.empty((m, n))
+    gradient_norms(gradient, gnorm)
+    axis_distances(jac, k)  # k holds the axis distances until coefficients_all
+    grown_all(k, support, vb, dt, dbar)
+    acceleration_all(dbar, support, vb, c)
+    coefficients_all(dbar, c, gnorm, vb, dt, hess, grad_bound, dhdt_lip, k)
+    for i in range(m):
+        total = 0.0
+        for j in range(n):
+            total += k[i, j] * vb[j]
+        secant[i] = 0.5 * dt * total
+    if s_ref > 0.0:
+        # K(v) grows ~s² along v_ref, so K(v_ref)/s_ref per unit s is exact at v_ref
+        candidate_all(jac, support, dbar, gnorm, v_ref, dt, hess, grad_bound, dhdt_lip,
+                      nominal)
+        for i in range(m):
+            nominal[i] = 0.5 * dt * nominal[i] / s_ref
+    else:  # with no nominal speed there is no reference: the secant is the only choice
+        nominal[:] = secant
+    for i in range(m):
+        A[row + i, scol] = -nominal[i]
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -187,11 +199,12 @@ def _reference_rows(A, r0, scol, jac, gradient, support, dbar, dt, hess, grad_bo
             s_ref = max(s_ref, abs(v_ref[j]) / vb)
     if s_ref <= 0.0:
         return
-    for i in range(jac.shape[0]):
-        gn = np.sqrt(gradient[i, 0] ** 2 + gradient[i, 1] ** 2 + gradient[i, 2] ** 2)
-        k = candidate_at(jac, i, support, dbar, gn, v_ref, dt, hess[i], grad_bound[i],
-                         dhdt_lip)
-        A[r0 + i, scol] = min(A[r0 + i, scol], -0.5 * dt * k / s_ref)
+    m = jac.shape[0]
+    gn, k = np.empty(m), np.empty(m)
+    gradient_norms(gradient, gn)
+    candidate_all(jac, support, dbar, gn, v_ref, dt, hess, grad_bound, dhdt_lip, k)
+    for i in range(m):
+        A[r0 + i, scol] = min(A[r0 + i, scol], -0.5 * dt * k[i] / s_ref)
 
 
 class SampleCBF(Constraint):

@@ -5,10 +5,16 @@ calls: kinematics, the PSF query, ``_prepare``, the local field bounds, every co
 ``fill_bounds``/``fill`` through :class:`~psf_gym.filter.qp.QPBuilder`, then the lift and the
 exact verification of v_nom. Each is a small compiled kernel, and at 40–200 rows the Python
 glue between them (argument unboxing, NamedTuples, temporaries) costs more than their
-arithmetic. :func:`_front` calls the very same kernels in the same order on buffers owned by
-:class:`FusedStep`, so the QP it leaves in the builder's :class:`~psf_gym.filter.base.QPData`
-and the cbf's per-row coefficients are bit-identical to the reference ones (no ``fastmath``),
-and every later stage (solve, secant re-solve, escape, fallbacks) runs unchanged on them.
+arithmetic. :func:`_front` calls the very same kernels in the same order (the kinematics
+through :func:`~psf_gym.robot.kinematics.point_kinematics_into`, its allocation-free twin),
+so the QP it leaves in the builder's :class:`~psf_gym.filter.base.QPData` and the cbf's
+per-row coefficients are bit-identical to the reference ones (no ``fastmath``), and every
+later stage (solve, secant re-solve, escape, fallbacks) runs unchanged on them.
+
+Dispatch: numba unboxes each array argument separately (~150 ns), so the ~60 arrays the
+step reads live in one :class:`~psf_gym.filter.arena.Arena` (three flat buffers); the
+filter's, the cbf's and the builder's buffers are views of it. The field's arrays and
+bounds are looked up once per coefficient array (``update``/``reset`` replace it).
 
 It covers a :class:`~psf_gym.robot.RobotModel` with a :class:`~psf_gym.field.SafetyFunction`
 (exact types: a subclass may override ``query``) and no CLF target in the call; anything else,
@@ -18,55 +24,75 @@ finite range, take the reference path.
 
 from __future__ import annotations
 
-import time
-
 import numba as nb
 import numpy as np
 
-from psf_gym.field import SafetyFunction, _eval_range
+from psf_gym._field_kernels import _fast_range
 from psf_gym.field_bounds import _box_bounds
-from psf_gym.filter.base import INF, FilterContext, intersect_box
-from psf_gym.filter.certify import _certify, exact_violation
+from psf_gym.filter.arena import view1, view2, view3
+from psf_gym.filter.base import INF, intersect_box
+from psf_gym.filter.certify import _certify, exact_violation, violation_lower_bound
 from psf_gym.filter.constraints import _cbf_rows, _joint_box, _speed_box, _speed_rows
-from psf_gym.filter.local_bounds import dhdt_lipschitz, global_bounds, uses_local_bounds
 from psf_gym.filter.margin import reach_all
 from psf_gym.filter.qp import _lift, _report
-from psf_gym.filter.result import FilterResult, FilterStatus
-from psf_gym.robot.kinematics import point_kinematics
-from psf_gym.robot.model import RobotModel
+from psf_gym.robot.kinematics import point_kinematics_into
 
 #: Outcomes of :func:`_front`.
 SOLVE, NOMINAL, NONFINITE, UNSUPPORTED = 0, 1, 2, 3
 # Slots of the scalar parameter arrays (float ``par``, int ``ipar``) of _front.
 _STALE, _LEVEL, _BSPEED, _DT, _EPS0, _CONST, _LIP, _JALPHA = range(8)
 _R0, _R1, _MODE, _LOCAL, _SCOL, _DCOL, _CLFROW, _CBFROW, _SPEEDROW = range(9)
+#: Entries of the step's :class:`~psf_gym.filter.arena.Arena`, in layout order: constants
+#: (kinematic chain and samples, constraint limits), then the per-call buffers.
+ENTRIES = ("par", "rot0", "pos0", "axis", "frot", "fpos", "pts", "alpha", "neg_vmax", "vmax",
+           "box_vmax", "q_min", "q_max", "jl_vmax", "vabs", "pos", "jac", "value", "gradient",
+           "rate", "h", "dhdt", "reach", "hess", "grad_r", "dbar", "c", "secant", "nominal",
+           "margin", "A", "blower", "bupper", "f", "x", "ipar", "parent", "idx_q", "fjoint",
+           "plink", "order", "prismatic", "csup", "support", "wide")
+(E_PAR, E_ROT0, E_POS0, E_AXIS, E_FROT, E_FPOS, E_PTS, E_ALPHA, E_NEG_VMAX, E_VMAX,
+ E_BOX_VMAX, E_Q_MIN, E_Q_MAX, E_JL_VMAX, E_VABS, E_POS, E_JAC, E_VALUE, E_GRADIENT,
+ E_RATE, E_H, E_DHDT, E_REACH, E_HESS, E_GRAD_R, E_DBAR, E_C, E_SECANT, E_NOMINAL,
+ E_MARGIN, E_A, E_BLOWER, E_BUPPER, E_F, E_X, E_IPAR, E_PARENT, E_IDX_Q, E_FJOINT,
+ E_PLINK, E_ORDER, E_PRISMATIC, E_CSUP, E_SUPPORT, E_WIDE) = range(len(ENTRIES))
 
 
 @nb.njit(cache=True, fastmath=False)
-def _front(q, v_nom, kin, field, cache, cons, buf, qp, par, ipar):
+def _kinematics(q, fb, ib, bb, lay, pos, jac):
+    """:func:`~psf_gym.robot.kinematics.point_kinematics_into` on the arena's chain and
+    samples, into ``pos`` and ``jac``; returns its status."""
+    return point_kinematics_into(q, view1(ib, lay, E_PARENT), view3(fb, lay, E_ROT0),
+                                 view2(fb, lay, E_POS0), view2(fb, lay, E_AXIS),
+                                 view1(bb, lay, E_PRISMATIC), view1(ib, lay, E_IDX_Q),
+                                 view2(bb, lay, E_CSUP), view1(ib, lay, E_FJOINT),
+                                 view3(fb, lay, E_FROT), view2(fb, lay, E_FPOS),
+                                 view1(ib, lay, E_PLINK), view2(fb, lay, E_PTS), pos, jac)
+
+
+@nb.njit(cache=True, fastmath=False)
+def _front(q, v_nom, fb, ib, bb, lay, floor, field, cache):
     """Kinematics → field → rows → exact check of v_nom; returns (outcome, approaching).
 
-    Tuples group the arguments: ``kin`` the 12 constants of ``point_kinematics`` after q,
-    ``field`` (h, rate, lower, inv), ``cache`` the block cache's ``kernel_arrays``, ``cons``
-    the constraints' constants, ``buf`` the per-call buffers, ``qp`` (A, lower, upper, lo,
-    hi, f, x) of the builder; see :class:`FusedStep` for their order.
+    ``fb``, ``ib``, ``bb`` and ``lay`` are the float, int and bool buffers and the layout
+    of the step's arena (:data:`ENTRIES`), ``floor`` (n,) the speed box's floor [rad/s],
+    ``field`` (h, rate, lower, inv) and ``cache`` the block cache's ``kernel_arrays``.
     """
-    (parent, rot0, pos0, axis, prismatic, idx_q, csup, fjoint, frot, fpos, plink, pts) = kin
     fh, frate, flower, finv = field
-    bh, blocks, filled, blower, binv = cache
-    support, alpha, neg_vmax, vmax, box_floor, box_vmax, q_min, q_max, jl_vmax, vabs = cons
-    (pos, jac, val, grad, rate, h, dhdt, reach, hess_r, grad_r, wide, dbar, c, secant,
-     nominal, margin) = buf
-    A, lower, upper, lo, hi, f, x = qp
+    bh, blocks, blower, binv = cache
+    par, ipar = view1(fb, lay, E_PAR), view1(ib, lay, E_IPAR)
     r0, r1, scol, dcol = ipar[_R0], ipar[_R1], ipar[_SCOL], ipar[_DCOL]
     dt, lip = par[_DT], par[_LIP]
-    p, jk, status = point_kinematics(q, parent, rot0, pos0, axis, prismatic, idx_q, csup,
-                                     fjoint, frot, fpos, plink, pts, True)
-    if status != 0:
+    support, alpha = view2(bb, lay, E_SUPPORT), view1(fb, lay, E_ALPHA)
+    pos, jac = view2(fb, lay, E_POS), view3(fb, lay, E_JAC)
+    val, grad, rate = view1(fb, lay, E_VALUE), view2(fb, lay, E_GRADIENT), view1(fb, lay, E_RATE)
+    h, dhdt, reach = view1(fb, lay, E_H), view1(fb, lay, E_DHDT), view1(fb, lay, E_REACH)
+    hess_r, grad_r, wide = view1(fb, lay, E_HESS), view1(fb, lay, E_GRAD_R), view1(bb, lay, E_WIDE)
+    A, f, x = view2(fb, lay, E_A), view1(fb, lay, E_F), view1(fb, lay, E_X)
+    nx = x.shape[0]
+    qlo, qhi = view1(fb, lay, E_BLOWER), view1(fb, lay, E_BUPPER)
+    lo, hi, lower, upper = qlo[:nx], qhi[:nx], qlo[nx:], qhi[nx:]
+    if _kinematics(q, fb, ib, bb, lay, pos, jac) != 0:
         return UNSUPPORTED, False
-    pos[:] = p
-    jac[:] = jk
-    if _eval_range(fh, frate, True, flower, finv, pos, val, grad, rate, 0, pos.shape[0]):
+    if _fast_range(fh, frate, True, flower, finv, pos, val, grad, rate, 0, pos.shape[0]):
         return UNSUPPORTED, False
     bspeed = par[_BSPEED]
     if bspeed > 0.0:  # SafetyFunction.query's worst case for a moving boundary
@@ -81,8 +107,8 @@ def _front(q, v_nom, kin, field, cache, cons, buf, qp, par, ipar):
             h[i] -= par[_LEVEL]
     jb, gb = jac[r0:r1], grad[r0:r1]
     if ipar[_LOCAL]:
-        reach_all(jb, support, vabs, dt, reach)
-        _box_bounds(bh, blocks, filled, blower, binv, pos[r0:r1], reach, grad_r, hess_r, wide)
+        reach_all(jb, support, view1(fb, lay, E_VABS), dt, reach)
+        _box_bounds(bh, blocks, blower, binv, pos[r0:r1], reach, grad_r, hess_r, wide)
         for i in range(wide.shape[0]):
             if wide[i]:
                 return UNSUPPORTED, approaching
@@ -90,10 +116,11 @@ def _front(q, v_nom, kin, field, cache, cons, buf, qp, par, ipar):
     # Limit, SpeedScale, SampleCBF, EndEffectorCLF (vacuous: no target in a fused call)
     lo[:] = -INF
     hi[:] = INF
-    intersect_box(lo, hi, neg_vmax, vmax)
+    intersect_box(lo, hi, view1(fb, lay, E_NEG_VMAX), view1(fb, lay, E_VMAX))
     if scol >= 0:
-        _speed_box(lo, hi, v_nom, box_floor, box_vmax)
-    _joint_box(lo, hi, q, q_min, q_max, par[_JALPHA], jl_vmax)
+        _speed_box(lo, hi, v_nom, floor, view1(fb, lay, E_BOX_VMAX))
+    _joint_box(lo, hi, q, view1(fb, lay, E_Q_MIN), view1(fb, lay, E_Q_MAX), par[_JALPHA],
+               view1(fb, lay, E_JL_VMAX))
     if scol >= 0:
         lo[scol], hi[scol] = 0.0, 1.0
     if dcol >= 0:
@@ -103,13 +130,19 @@ def _front(q, v_nom, kin, field, cache, cons, buf, qp, par, ipar):
     if scol >= 0:
         _speed_rows(A, lower, upper, lo, hi, ipar[_SPEEDROW], scol)
     rc0 = ipar[_CBFROW]
+    dbar = view2(fb, lay, E_DBAR)
     _cbf_rows(h, gb, dhdt, jb, alpha, par[_EPS0], support, dt, hess_r, grad_r, lip,
-              par[_CONST], lo, hi, v_nom, A, lower, upper, rc0, scol, dbar, c, secant, nominal)
+              par[_CONST], lo, hi, v_nom, A, lower, upper, rc0, scol, dbar,
+              view2(fb, lay, E_C), view1(fb, lay, E_SECANT), view1(fb, lay, E_NOMINAL))
     for j in range(v_nom.shape[0]):
         f[j] = -v_nom[j]
     _lift(v_nom, lo, hi, x, scol, dcol, -1, 0.0)
+    # most calls near obstacles need the QP, and their margins at v_nom are never read
+    # (the certification at the solver's x rewrites them): skip them when rows fail anyway
+    if violation_lower_bound(A, lower, upper, lo, hi, x, rc0, rc0 + h.shape[0], scol) > 0.0:
+        return SOLVE, approaching
     viol = exact_violation(A, lower, upper, lo, hi, x, rc0, rc0 + h.shape[0], scol, jb, gb,
-                           support, dbar, dt, hess_r, grad_r, lip, margin)
+                           support, dbar, dt, hess_r, grad_r, lip, view1(fb, lay, E_MARGIN))
     return (NOMINAL if viol <= 0.0 else SOLVE), approaching
 
 
@@ -156,110 +189,21 @@ def outputs(A, lower, v, rc0, margin, tol, value, r0, order, h_out, active_out, 
 
 
 @nb.njit(cache=True, fastmath=False)
-def _finish(x, qp, jb, gb, support, dbar, dt, hess, grad_r, lip, margin, verify_tol, scol, rc0,
-            active_tol, value, r0, order, v_out, h_out, active_out, margin_out):
+def _finish(x, fb, ib, bb, lay, verify_tol, active_tol, v_out, h_out, active_out, margin_out):
     """Certify the solver's x (:func:`~psf_gym.filter.certify._certify`) and, if certified,
-    write the result arrays (:func:`outputs`); returns (violation, h_min)."""
-    A, lower, upper, lo, hi, _, _ = qp
+    write the result arrays (:func:`outputs`); returns (violation, h_min). The arena is
+    the one :func:`_front` filled for this call."""
+    par, ipar = view1(fb, lay, E_PAR), view1(ib, lay, E_IPAR)
+    r0, r1, scol, rc0 = ipar[_R0], ipar[_R1], ipar[_SCOL], ipar[_CBFROW]
+    A, nx = view2(fb, lay, E_A), view1(fb, lay, E_X).shape[0]
+    qlo, qhi = view1(fb, lay, E_BLOWER), view1(fb, lay, E_BUPPER)
+    lower, margin = qlo[nx:], view1(fb, lay, E_MARGIN)
     m = margin.shape[0]
-    viol = _certify(A, lower, upper, lo, hi, x, rc0, rc0 + m, scol, jb, gb, support, dbar, dt,
-                    hess, grad_r, lip, margin, v_out)
+    viol = _certify(A, lower, qhi[nx:], qlo[:nx], qhi[:nx], x, rc0, rc0 + m, scol,
+                    view3(fb, lay, E_JAC)[r0:r1], view2(fb, lay, E_GRADIENT)[r0:r1],
+                    view2(bb, lay, E_SUPPORT), view2(fb, lay, E_DBAR), par[_DT],
+                    view1(fb, lay, E_HESS), view1(fb, lay, E_GRAD_R), par[_LIP], margin, v_out)
     if not viol <= verify_tol:
         return viol, np.nan
-    return viol, outputs(A, lower, v_out, rc0, margin, active_tol, value, r0, order, h_out,
-                         active_out, margin_out)
-
-
-class FusedStep:
-    """Buffers and constants of :func:`_front` for one :class:`SafetyFilter` ``filt``."""
-
-    def __init__(self, filt) -> None:
-        p, robot = filt.params, filt.robot
-        self.enabled = type(robot) is RobotModel  # its kinematics is what the kernel fuses
-        kin_samples = filt._kin_samples
-        N, n, M = len(kin_samples.link), p.n, filt._h.shape[0]
-        self._kin = robot.kernel_arguments(kin_samples) if self.enabled else None
-        b = filt._block
-        cons = {type(c).__name__: c for c in filt.constraints}
-        vel, jl, box = cons["VelocityLimit"], cons["JointPositionLimit"], filt._box
-        self._box = box
-        self._cons_head = (filt.cbf.support, filt.cbf.alpha, vel._neg, vel.v_max)
-        self._cons_tail = (jl.q_min, jl.q_max, jl.v_max, filt._v_max)
-        self.pos, self.jac = np.zeros((N, 3)), np.zeros((N, 3, n))
-        self.value, self.gradient, self.rate = np.zeros(N), np.zeros((N, 3)), np.zeros(N)
-        self._jb, self._gb = self.jac[b], self.gradient[b]  # the movable block, as views
-        self.hess, self.grad_bound = np.zeros(M), np.zeros(M)
-        self._wide = np.zeros(M, dtype=np.bool_)
-        cbf = filt.cbf
-        self._buf = (self.pos, self.jac, self.value, self.gradient, self.rate, filt._h,
-                     filt._dhdt, filt._reach, self.hess, self.grad_bound, self._wide, cbf.dbar,
-                     cbf.c, cbf.secant, cbf.nominal, filt._margin)
-        qp = filt.builder.qp
-        self._qp = (qp.A, qp.lower, qp.upper, qp.lo, qp.hi, qp.f, filt.builder._x)
-        lay = filt.builder.layout
-        self._par = np.array([0.0, p.level, 0.0, p.dt or 0.0, p.robustness, cbf.const, 0.0,
-                              jl.alpha])
-        clf_row = filt.builder.rows_of(filt.clf).start if filt.clf is not None else -1
-        speed_row = next((off for c, off in zip(filt.builder.constraints,
-                                                filt.builder.offsets, strict=True)
-                          if type(c).__name__ == "SpeedScale"), -1)
-        self._ipar = np.array([b.start, b.stop, filt._mode, 0, lay.s, lay.delta, clf_row,
-                               filt._rows.start, speed_row], dtype=np.int64)
-        # stands in for the block cache without local bounds (never read); read-only like a
-        # field's coefficients, so both cases share one compiled specialization of _front
-        self._no_cache = (np.zeros((0, 0, 0)), np.zeros((0, 0, 0, 9)),
-                          np.zeros((0, 0, 0), dtype=np.bool_), np.zeros(3), 1.0)
-        self._no_cache[0].setflags(write=False)
-
-    def supports(self, psf, ee_target) -> bool:
-        """Whether this call can take the fused path."""
-        return self.enabled and ee_target is None and type(psf) is SafetyFunction
-
-    def run(self, filt, q, v_nom, psf, stale: float) -> tuple[int, bool]:
-        """Fill the builder's QP for this call; (outcome, approaching) as in :func:`_front`.
-
-        With local bounds the per-row (M_h, L_h) come from the field's block cache inside
-        the kernel; otherwise the filter's scalar bounds are broadcast into the rows first.
-        """
-        par, ipar = self._par, self._ipar
-        par[_STALE] = stale
-        par[_BSPEED] = psf.boundary_speed
-        local = uses_local_bounds(filt.params, psf)
-        ipar[_LOCAL] = local
-        if local:
-            par[_LIP] = dhdt_lipschitz(filt.params, psf)
-            cache = psf.block_bounds().kernel_arrays()
-        else:
-            hess, grad, par[_LIP] = global_bounds(filt.params, psf)
-            self.hess.fill(hess)
-            self.grad_bound.fill(grad)
-            cache = self._no_cache
-        box = self._box
-        floor = box.floor if box is not None else self._no_cache[3]
-        box_vmax = box.v_max if box is not None else self._no_cache[3]
-        cons = (*self._cons_head, floor, box_vmax, *self._cons_tail)
-        return _front(q, v_nom, self._kin, psf.kernel_arrays(), cache, cons, self._buf,
-                      self._qp, par, ipar)
-
-    def context(self, filt, q, v_nom) -> FilterContext:
-        """The :class:`FilterContext` of the call :meth:`run` just prepared (views)."""
-        return FilterContext(q, filt._h, self._gb, filt._dhdt, self._jb, self.hess,
-                             self.grad_bound, self._par[_LIP], None, None, None, v_nom)
-
-    def finish(self, filt, x, qp_time: float, clf_slack: float, t0: float,
-               nominal_valid: bool, verify_tol: float, active_tol: float):
-        """The SOLVED :class:`FilterResult` of the solver's x (nx,) if the exact margin
-        certifies it, in one compiled call; else None (``filt._margin`` then holds the
-        margins at x, as after ``SampleCBF.verify``)."""
-        N, n, b = filt.params.num_samples, filt.n, filt._block
-        v, h, active, full = np.empty(n), np.empty(N), np.empty(N, dtype=np.bool_), np.empty(N)
-        cbf = filt.cbf
-        viol, h_min = _finish(x, self._qp, self._jb, self._gb, cbf.support, cbf.dbar,
-                              self._par[_DT], self.hess, self.grad_bound, self._par[_LIP],
-                              filt._margin, verify_tol, self._ipar[_SCOL],
-                              self._ipar[_CBFROW], active_tol, self.value, b.start,
-                              filt._order_k, v, h, active, full)
-        if not viol <= verify_tol:
-            return None
-        return FilterResult(v, FilterStatus.SOLVED, h_min, h, active, qp_time, full, 0.0,
-                            float(clf_slack), nominal_valid, time.perf_counter() - t0)
+    return viol, outputs(A, lower, v_out, rc0, margin, active_tol, view1(fb, lay, E_VALUE), r0,
+                         view1(ib, lay, E_ORDER), h_out, active_out, margin_out)

@@ -15,7 +15,8 @@ revolute joint is ω_j × (y − o_j)). With v constant, |v_j| ≤ v̄_j (the QP
 
 * ``|ẏ| ≤ S(v) = Σ_j d̄_j |v_j|``, d̄_j bounding d_j over the period. Only joints k > j move
   the point relative to axis j, so ḋ_j ≤ Σ_{k>j} v̄_k d_k: a cooperative linear system with a
-  nilpotent matrix B, hence d(s) ≤ exp(B·dt)·d(0) exactly as a finite sum (:func:`grown_distances`).
+  nilpotent matrix B, hence d(s) ≤ exp(B·dt)·d(0) exactly as a finite sum
+  (:func:`~psf_gym.filter.margin_kernels.grown_all`).
 * ``|ÿ| ≤ Σ_j c_j |v_j|``, c_j = 2·d̄_j·Σ_{k<j} v̄_k + Σ_{k≥j} v̄_k d̄_k: differentiate
   ẏ = Σ_j v_j ω_j × (y − p_j) with p_j the foot of the perpendicular on axis j, and use
   |ω̇_j| ≤ Σ_{k<j}|v_k| (centripetal and Coriolis terms of the chain).
@@ -37,191 +38,20 @@ also takes the acceleration bound at v itself (|v_k| for v̄_k), a factor |v|/v�
 
 from __future__ import annotations
 
-import numba as nb
 import numpy as np
 
+from psf_gym.filter.margin_kernels import (
+    _kinematic_all,
+    _margin_all,
+    candidate_all,
+    candidate_curvature,
+    curvature_at,
+    reach_all,
+)
 
-# The kernels below read sample i of (M, ...) arrays by index instead of taking row views:
-# a view costs a reference-count round trip in numba, several per row and call.
-@nb.njit(cache=True, fastmath=False, inline="always")
-def _grow(d, support, i, v_bound, dt, out, term):
-    # d(s) <= exp(B s) d(0), (B x)_j = sum_{k>j} vb_k x_k on the joints supporting sample i;
-    # B is strictly upper triangular, so the series ends after top + 1 terms (top: the last
-    # supporting joint), and the m-th term vanishes exactly beyond joint top - m: the sweep
-    # starts at top - m + 1 (the same sums in the same order as a sweep over all n joints,
-    # without its exact zeros; every quantity is >= 0, so no signed zero differs).
-    n = d.shape[0]
-    top = -1
-    for j in range(n):
-        term[j] = d[j] if support[i, j] else 0.0
-        out[j] = term[j]
-        if support[i, j]:
-            top = j
-    for m in range(1, top + 1):
-        suffix = 0.0
-        nonzero = False
-        for j in range(top - m + 1, -1, -1):
-            old = term[j]
-            term[j] = (dt / m) * suffix if support[i, j] else 0.0
-            suffix += v_bound[j] * old
-            out[j] += term[j]
-            nonzero = nonzero or term[j] != 0.0
-        if not nonzero:
-            break
-
-
-@nb.njit(cache=True, fastmath=False, inline="always")
-def _kinematic_at(jac, i, support, v_bound, dt, d, term, dbar, c):
-    # dbar (n,): axis distances of sample i grown over the period; c (n,): |ÿ| ≤ Σ_j c_j|v_j|
-    # coefficients; d, term (n,): scratch.
-    n = v_bound.shape[0]
-    for j in range(n):
-        d[j] = np.sqrt(jac[i, 0, j] ** 2 + jac[i, 1, j] ** 2 + jac[i, 2, j] ** 2)
-    _grow(d, support, i, v_bound, dt, dbar, term)
-    suffix = 0.0
-    prefix = 0.0
-    for j in range(n):
-        prefix += v_bound[j]
-    for j in range(n - 1, -1, -1):
-        suffix += v_bound[j] * dbar[j]
-        prefix -= v_bound[j]  # now sum_{k<j} vb_k
-        c[j] = 2.0 * dbar[j] * prefix + suffix if support[i, j] else 0.0
-
-
-@nb.njit(cache=True, fastmath=False, inline="always")
-def margin_at(jac, i, support, grad_norm, v_bound, dt, hess, grad_bound, dhdt_lip, out, d,
-              term, dbar, c):
-    """Margin coefficients k (n,) of sample i of ``jac`` (M, 3, n); also writes its grown
-    axis distances ``dbar`` and acceleration coefficients ``c`` (n,); ``d``, ``term``:
-    (n,) scratch. See the module docstring."""
-    n = v_bound.shape[0]
-    _kinematic_at(jac, i, support, v_bound, dt, d, term, dbar, c)
-    speed = 0.0
-    for j in range(n):
-        speed += v_bound[j] * dbar[j]
-    lip = min(grad_bound, grad_norm + hess * dt * speed)
-    for j in range(n):
-        out[j] = hess * speed * dbar[j] + lip * c[j] + 2.0 * dhdt_lip * dbar[j]
-
-
-@nb.njit(cache=True, fastmath=False)
-def margin_row(jac_i, support_row, grad_norm, v_bound, dt, hess, grad_bound, dhdt_lip, out,
-               work):
-    """Margin coefficients k (n,) of one sample (``work``: (4, n) scratch, rows 2 and 3 then
-    hold d̄ and c); see the module docstring and :func:`margin_at`."""
-    margin_at(np.expand_dims(jac_i, 0), 0, np.expand_dims(support_row, 0), grad_norm, v_bound,
-              dt, hess, grad_bound, dhdt_lip, out, work[0], work[1], work[2], work[3])
-
-
-@nb.njit(cache=True, fastmath=False)
-def _curvature(e0, e1, e2, acc, lin, grad_norm, dt, hess, grad_bound, dhdt_lip):
-    """K from |J v| = |(e0, e1, e2)|, the acceleration bound ``acc`` and the ℓ1 speed
-    bound ``lin`` (the common tail of :func:`curvature_at` and :func:`candidate_curvature`)."""
-    speed = min(np.sqrt(e0 * e0 + e1 * e1 + e2 * e2) + dt * acc, lin)
-    lip = min(grad_bound, grad_norm + hess * dt * speed)
-    return hess * speed * speed + lip * acc + 2.0 * dhdt_lip * speed
-
-
-@nb.njit(cache=True, fastmath=False)
-def curvature_at(jac_i, dbar, c, grad_norm, v, dt, hess, grad_bound, dhdt_lip):
-    """K_i(v) for one given v in the box: the bound used to verify a candidate velocity.
-
-    The speed bound is the smaller of two valid ones, |J_i v| + dt·A(v) (exact at τ = 0,
-    grown by the acceleration bound A(v) = Σ_j c_j|v_j|) and Σ_j dbar_j|v_j|, so K_i(v) never
-    exceeds the linear-in-s row of the QP.
-    """
-    n = v.shape[0]
-    acc = 0.0
-    lin = 0.0
-    e0 = e1 = e2 = 0.0
-    for j in range(n):
-        a = abs(v[j])
-        acc += c[j] * a
-        lin += dbar[j] * a
-        e0 += jac_i[0, j] * v[j]
-        e1 += jac_i[1, j] * v[j]
-        e2 += jac_i[2, j] * v[j]
-    return _curvature(e0, e1, e2, acc, lin, grad_norm, dt, hess, grad_bound, dhdt_lip)
-
-
-@nb.njit(cache=True, fastmath=False, inline="always")
-def candidate_at(jac, i, support, dbar, grad_norm, v, dt, hess, grad_bound, dhdt_lip):
-    """:func:`candidate_curvature` of sample i of ``jac`` (M, 3, n), ``support`` and
-    ``dbar`` (M, n)."""
-    n = v.shape[0]
-    suffix = 0.0
-    acc = 0.0
-    for j in range(n - 1, -1, -1):
-        suffix += abs(v[j]) * dbar[i, j]  # Σ_{k≥j}|v_k|·d̄_k, summed without cancellation
-        if support[i, j]:
-            acc += abs(v[j]) * suffix
-    prefix = 0.0
-    lin = 0.0
-    e0 = e1 = e2 = 0.0
-    for j in range(n):
-        a = abs(v[j])
-        if support[i, j]:
-            acc += a * 2.0 * dbar[i, j] * prefix
-        prefix += a
-        lin += dbar[i, j] * a
-        e0 += jac[i, 0, j] * v[j]
-        e1 += jac[i, 1, j] * v[j]
-        e2 += jac[i, 2, j] * v[j]
-    return _curvature(e0, e1, e2, acc, lin, grad_norm, dt, hess, grad_bound, dhdt_lip)
-
-
-@nb.njit(cache=True, fastmath=False)
-def candidate_curvature(jac_i, support_row, dbar, grad_norm, v, dt, hess, grad_bound,
-                        dhdt_lip):
-    """K_i(v) for one given v in the box, with the acceleration bound taken at v itself.
-
-    The bound on |ÿ| of the module docstring holds with |v_k| in place of the box v̄_k (the
-    box only bounded |v_k|, which is constant over the period), so at a given v it is the
-    quadratic form A(v) = Σ_j |v_j|·(2·d̄_j·Σ_{k<j}|v_k| + Σ_{k≥j}|v_k|·d̄_k) instead of
-    Σ_j c_j|v_j|: a factor |v|/v̄ tighter for a slow velocity in a wide box. d̄ (``dbar``)
-    is the box's grown axis distance, valid for any v in the box.
-    """
-    return candidate_at(np.expand_dims(jac_i, 0), 0, np.expand_dims(support_row, 0),
-                        np.expand_dims(dbar, 0), grad_norm, v, dt, hess, grad_bound, dhdt_lip)
-
-
-@nb.njit(cache=True, fastmath=False)
-def _kinematic_all(jac, support, v_bound, dt, dbar, c):
-    n = v_bound.shape[0]
-    d, term, db, cc = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    for i in range(jac.shape[0]):
-        _kinematic_at(jac, i, support, v_bound, dt, d, term, db, cc)
-        for j in range(n):
-            dbar[i, j], c[i, j] = db[j], cc[j]
-
-
-@nb.njit(cache=True, fastmath=False)
-def _margin_all(jac, support, gradient, v_bound, dt, hess, grad_bound, dhdt_lip, out):
-    n = v_bound.shape[0]
-    k, d, term, db, cc = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    for i in range(jac.shape[0]):
-        g = np.sqrt(gradient[i, 0] ** 2 + gradient[i, 1] ** 2 + gradient[i, 2] ** 2)
-        margin_at(jac, i, support, g, v_bound, dt, hess, grad_bound, dhdt_lip, k, d, term, db,
-                  cc)
-        for j in range(n):
-            out[i, j] = k[j]
-
-
-@nb.njit(cache=True, fastmath=False)
-def reach_all(jac, support, v_bound, dt, out):
-    """Reach ρ_i = dt·Σ_j d̄_ij v̄_j (N,) [m]: no sample moves farther in one hold period."""
-    n = v_bound.shape[0]
-    d = np.empty(n)
-    dbar = np.empty(n)
-    term = np.empty(n)
-    for i in range(jac.shape[0]):
-        for j in range(n):
-            d[j] = np.sqrt(jac[i, 0, j] ** 2 + jac[i, 1, j] ** 2 + jac[i, 2, j] ** 2)
-        _grow(d, support, i, v_bound, dt, dbar, term)
-        s = 0.0
-        for j in range(n):
-            s += dbar[j] * v_bound[j]
-        out[i] = dt * s
+__all__ = ["candidate_all", "candidate_curvature", "curvature_at", "interval_lower_bound",
+           "joint_support", "kinematic_bounds", "margin_coefficients", "reach_all",
+           "sampled_data_margin"]
 
 
 def _prepare(jacobians, v_bound, support):

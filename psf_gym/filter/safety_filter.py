@@ -54,7 +54,8 @@ from psf_gym.filter.constraints import (
     VelocityLimit,
 )
 from psf_gym.filter.escape import VERIFY_TOL, escape
-from psf_gym.filter.fused import NOMINAL, NONFINITE, SOLVE, FusedStep, _prepare, outputs
+from psf_gym.filter.fused import NOMINAL, NONFINITE, SOLVE, _prepare, outputs
+from psf_gym.filter.fused_step import FusedStep
 from psf_gym.filter.local_bounds import (
     dhdt_lipschitz,
     global_bounds,
@@ -301,8 +302,8 @@ class SafetyFilter:
             q, v_nom = np.ascontiguousarray(q), np.ascontiguousarray(v_nom)
             outcome, approaching = fused.run(self, q, v_nom, psf, stale)
             h_all, was_fused = fused.value, outcome <= NONFINITE
-            if outcome == SOLVE:
-                ctx = fused.context(self, q, v_nom)
+            if outcome == SOLVE:  # the context is built only if the fused finish fails
+                return self._solve(None, v_nom, approaching, h_all, t0, nominal_valid, q)
         if not was_fused:  # not fusable, or a case the kernel leaves out (UNSUPPORTED)
             outcome, approaching, h_all, ctx = self._front(q, v_nom, psf, stale, ee_target)
         if outcome == NONFINITE:
@@ -311,7 +312,7 @@ class SafetyFilter:
         if outcome == NOMINAL:
             return self._result(v_nom.copy(), FilterStatus.NOMINAL, h_all, self._margin, 0.0, t0,
                                 nominal_valid)
-        return self._solve(ctx, v_nom, approaching, h_all, t0, nominal_valid, was_fused)
+        return self._solve(ctx, v_nom, approaching, h_all, t0, nominal_valid)
 
     def _front(self, q, v_nom, psf, stale, ee_target):
         """The reference path up to the QP: (outcome, approaching, h (N,), ctx or None)."""
@@ -340,20 +341,24 @@ class SafetyFilter:
         return SOLVE, approaching, h_all, ctx
 
     def _solve(self, ctx, v_nom, approaching, h_all, t0, nominal_valid,
-               fused: bool = False) -> FilterResult:
+               q=None) -> FilterResult:
         """The QP (the builder's, filled for this call), its certification and fallbacks;
-        ``fused``: the fused step prepared this call (one compiled certify + result)."""
+        ``ctx`` None: the fused step prepared this call for configuration ``q`` (one
+        compiled certify + result; the context is built only when that fails)."""
         builder, cbf, r0, margin = self.builder, self.cbf, self._rows.start, self._margin
         qp = builder.qp
         lay = builder.layout
         out = self.solver.solve(qp)
         qp_time = out.time
+        fused = ctx is None
         if fused and out.status is SolveStatus.OPTIMAL:
             d = float(out.x[lay.delta]) if lay.clf else 0.0
             res = self._fused.finish(self, out.x, qp_time, d, t0, nominal_valid, VERIFY_TOL,
                                      ACTIVE_TOL)
             if res is not None:
                 return res
+        if fused:
+            ctx = self._fused.context(self, q, v_nom)
         v = None if fused else self._certified(ctx, out, qp)
         if v is None and lay.speed and out.status is not SolveStatus.INFEASIBLE:
             # the rows exact at v_nom did not certify this v: the secant rows always do

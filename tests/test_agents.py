@@ -86,7 +86,8 @@ def test_train_config_defaults_and_out_name():
      ({"timesteps": 0}, "timesteps must be > 0"), ({"net_arch": ()}, "net_arch"),
      ({"vec_env": "ray"}, "unknown vec_env"),
      ({"algo": "td3", "target_entropy": -3.0}, "target_entropy applies to --algo sac"),
-     ({"target_entropy": float("nan")}, "must be finite")],
+     ({"target_entropy": float("nan")}, "must be finite"),
+     ({"success_bonus": 0.0}, "success_bonus must be > 0")],
 )
 def test_train_config_rejects_bad_values(kwargs, match):
     with pytest.raises((UnknownOptionError, InvalidParameterError), match=match):
@@ -138,8 +139,9 @@ def test_train_env_kwargs_pass_only_what_differs_from_the_registered_env():
     from psf_gym.agents.train import train_env_kwargs
 
     assert train_env_kwargs(C.TrainConfig()) is None
-    cfg = C.TrainConfig(control_dt=0.02, terminate_on_success=False)
-    assert train_env_kwargs(cfg) == {"control_dt": 0.02, "terminate_on_success": False}
+    cfg = C.TrainConfig(control_dt=0.02, terminate_on_success=False, success_bonus=10.0)
+    assert train_env_kwargs(cfg) == {"control_dt": 0.02, "terminate_on_success": False,
+                                     "success_bonus": 10.0}
     from psf_gym.agents.cli import build_parser
 
     ns = build_parser().parse_args(["train", "--no-terminate-on-success"])

@@ -103,6 +103,11 @@ class TrainConfig:
     control_dt: float | None = _opt(
         None, "control period of the env [s] (default: the env's, 0.01 for the FR3 envs)"
     )
+    success_bonus: float | None = _opt(
+        None, "reward on reaching the goal (default: the env's, 1.0); with the episode ending "
+        "there, a larger bonus makes the last centimetres worth more than hovering outside the "
+        "goal tolerance"
+    )
     terminate_on_success: bool = _opt(
         True, "end a training episode when the goal is reached (--no-terminate-on-success runs "
         "it to the time limit, so the policy also learns to stay at the goal; evaluation always "
@@ -126,6 +131,7 @@ class TrainConfig:
             checkpoint_freq=self.checkpoint_freq, eps=self.eps,
             resolution=self.resolution, max_episode_steps=self.max_episode_steps,
             torch_threads=self.torch_threads, control_dt=self.control_dt,
+            success_bonus=self.success_bonus,
         )
         if self.target_entropy is not None and (
             self.algo != "sac" or not math.isfinite(self.target_entropy)

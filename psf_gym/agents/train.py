@@ -85,6 +85,8 @@ def train_env_kwargs(cfg: TrainConfig) -> dict[str, Any] | None:
         kwargs["control_dt"] = cfg.control_dt
     if not cfg.terminate_on_success:
         kwargs["terminate_on_success"] = False
+    if cfg.success_bonus is not None:
+        kwargs["success_bonus"] = cfg.success_bonus
     return kwargs or None
 
 

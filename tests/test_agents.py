@@ -146,6 +146,10 @@ def test_train_env_kwargs_pass_only_what_differs_from_the_registered_env():
 
     ns = build_parser().parse_args(["train", "--no-terminate-on-success"])
     assert C.from_args(C.TrainConfig, ns).terminate_on_success is False
+    env = make_env(C.DEFAULT_ENV, filter="none", monitor=False, env_kwargs=train_env_kwargs(cfg))
+    base = env.unwrapped
+    assert base.task.success_bonus == 10.0 and base.terminate_on_success is False
+    env.close()
 
 
 # --- env chain --------------------------------------------------------------------------

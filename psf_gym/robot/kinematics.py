@@ -161,67 +161,21 @@ def point_kinematics(
     empty); checking here is cheaper than separate NumPy passes.
     """
     n = points.shape[0]
-    nq = q.shape[0]
-    nf = frame_joint.shape[0]
-    for k in range(nq):
-        if not np.isfinite(q[k]):
-            return np.empty((0, 3)), np.empty((0, 3, 0)), 1
-    for i in range(n):
-        if point_frame[i] < 0 or point_frame[i] >= nf:
-            return np.empty((0, 3)), np.empty((0, 3, 0)), 2
-        for a in range(3):
-            if not np.isfinite(points[i, a]):
-                return np.empty((0, 3)), np.empty((0, 3, 0)), 3
-    rot, pos = _joint_frames(q, parent, rot0, pos0, axis, prismatic, idx_q)
-    frot = np.empty((nf, 3, 3))
-    fpos = np.empty((nf, 3))
-    for f in range(nf):
-        j = frame_joint[f]
-        _compose(rot[j], pos[j], frame_rot[f], frame_pos[f], frot[f], fpos[f])
     out = np.empty((n, 3))
-    jac = np.zeros((n, 3, nq if want_jacobian else 0))
-    nj = parent.shape[0]
-    waxis = np.empty((nj, 3))
-    for j in range(1, nj):
-        for a in range(3):
-            waxis[j, a] = (
-                rot[j, a, 0] * axis[j, 0] + rot[j, a, 1] * axis[j, 1] + rot[j, a, 2] * axis[j, 2]
-            )
-    for i in range(n):
-        f = point_frame[i]
-        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-        for a in range(3):
-            out[i, a] = frot[f, a, 0] * px + frot[f, a, 1] * py + frot[f, a, 2] * pz + fpos[f, a]
-        if not want_jacobian:
-            continue
-        jl = frame_joint[f]
-        for k in range(1, nj):
-            if not support[jl, k]:
-                continue
-            c = idx_q[k]
-            ax, ay, az = waxis[k, 0], waxis[k, 1], waxis[k, 2]
-            if prismatic[k]:
-                jac[i, 0, c] = ax
-                jac[i, 1, c] = ay
-                jac[i, 2, c] = az
-            else:
-                dx = out[i, 0] - pos[k, 0]
-                dy = out[i, 1] - pos[k, 1]
-                dz = out[i, 2] - pos[k, 2]
-                jac[i, 0, c] = ay * dz - az * dy
-                jac[i, 1, c] = az * dx - ax * dz
-                jac[i, 2, c] = ax * dy - ay * dx
+    jac = np.empty((n, 3, q.shape[0] if want_jacobian else 0))
+    status = _points_into(q, parent, rot0, pos0, axis, prismatic, idx_q, support, frame_joint,
+                          frame_rot, frame_pos, point_frame, points, want_jacobian, out, jac)
+    if status != 0:
+        return np.empty((0, 3)), np.empty((0, 3, 0)), status
     return out, jac, 0
 
 
-@nb.njit(cache=True, fastmath=False)
-def point_kinematics_into(q, parent, rot0, pos0, axis, prismatic, idx_q, support, frame_joint,
-                          frame_rot, frame_pos, point_frame, points, out, jac):
-    """:func:`point_kinematics` with Jacobians, written into ``out`` (N, 3) and ``jac``
-    (N, 3, nq) instead of fresh arrays (the fused filter step's buffers): the same
-    arithmetic, so bitwise the same values. Returns the status of :func:`point_kinematics`
-    (0 = ok); on a nonzero status the buffers are left as they were.
-    """
+@nb.njit(cache=True, fastmath=False, inline="always")
+def _points_into(q, parent, rot0, pos0, axis, prismatic, idx_q, support, frame_joint,
+                 frame_rot, frame_pos, point_frame, points, want_jacobian, out, jac):
+    """Shared body of :func:`point_kinematics` and :func:`point_kinematics_into`: checks the
+    input, then writes positions into ``out`` (N, 3) and, if ``want_jacobian``, Jacobians into
+    ``jac`` (N, 3, nq). Returns the status; on a nonzero one nothing is written."""
     n = points.shape[0]
     nq = q.shape[0]
     nf = frame_joint.shape[0]
@@ -247,12 +201,15 @@ def point_kinematics_into(q, parent, rot0, pos0, axis, prismatic, idx_q, support
             waxis[j, a] = (
                 rot[j, a, 0] * axis[j, 0] + rot[j, a, 1] * axis[j, 1] + rot[j, a, 2] * axis[j, 2]
             )
-    jac[:] = 0.0
+    if want_jacobian:
+        jac[:] = 0.0
     for i in range(n):
         f = point_frame[i]
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
         for a in range(3):
             out[i, a] = frot[f, a, 0] * px + frot[f, a, 1] * py + frot[f, a, 2] * pz + fpos[f, a]
+        if not want_jacobian:
+            continue
         jl = frame_joint[f]
         for k in range(1, nj):
             if not support[jl, k]:
@@ -271,3 +228,15 @@ def point_kinematics_into(q, parent, rot0, pos0, axis, prismatic, idx_q, support
                 jac[i, 1, c] = az * dx - ax * dz
                 jac[i, 2, c] = ax * dy - ay * dx
     return 0
+
+
+@nb.njit(cache=True, fastmath=False)
+def point_kinematics_into(q, parent, rot0, pos0, axis, prismatic, idx_q, support, frame_joint,
+                          frame_rot, frame_pos, point_frame, points, out, jac):
+    """:func:`point_kinematics` with Jacobians, written into ``out`` (N, 3) and ``jac``
+    (N, 3, nq) instead of fresh arrays (the fused filter step's buffers): the same
+    arithmetic, so bitwise the same values. Returns the status of :func:`point_kinematics`
+    (0 = ok); on a nonzero status the buffers are left as they were.
+    """
+    return _points_into(q, parent, rot0, pos0, axis, prismatic, idx_q, support, frame_joint,
+                        frame_rot, frame_pos, point_frame, points, True, out, jac)

@@ -87,7 +87,10 @@ def test_train_config_defaults_and_out_name():
      ({"vec_env": "ray"}, "unknown vec_env"),
      ({"algo": "td3", "target_entropy": -3.0}, "target_entropy applies to --algo sac"),
      ({"target_entropy": float("nan")}, "must be finite"),
-     ({"success_bonus": 0.0}, "success_bonus must be > 0")],
+     ({"success_bonus": 0.0}, "success_bonus must be > 0"),
+     ({"algo": "ppo", "her": True}, "--her needs an off-policy algorithm"),
+     ({"her": True, "intervention_penalty": 0.1}, "--intervention-penalty 0"),
+     ({"her": True, "her_goals": 0}, "her_goals must be > 0")],
 )
 def test_train_config_rejects_bad_values(kwargs, match):
     with pytest.raises((UnknownOptionError, InvalidParameterError), match=match):
@@ -150,6 +153,12 @@ def test_train_env_kwargs_pass_only_what_differs_from_the_registered_env():
     base = env.unwrapped
     assert base.task.success_bonus == 10.0 and base.terminate_on_success is False
     env.close()
+    her = C.TrainConfig(her=True, her_goals=2)
+    assert train_env_kwargs(her) == {"action_penalty": 0.0}
+    from psf_gym.agents.train import hyperparameters
+
+    assert hyperparameters(her)["replay_buffer_kwargs"] == {
+        "n_sampled_goal": 2, "goal_selection_strategy": "future"}
 
 
 # --- env chain --------------------------------------------------------------------------
@@ -383,6 +392,39 @@ def test_end_effector_action_space_trains_and_evaluates_from_its_config(tmp_path
     assert data["summary"]["on"]["steps"] == 10
     with pytest.raises(InvalidParameterError, match="joint"):
         C.EvaluateConfig(controller="goal", action_space="ee")
+
+
+@needs_envs
+def test_hindsight_replay_trains_and_evaluates_on_the_goal_observation(tmp_path):
+    from stable_baselines3 import HerReplayBuffer
+
+    from psf_gym.agents.rollout import load_model
+    from psf_gym.agents.train import train
+
+    cfg = C.TrainConfig(
+        env=ENV, algo="sac", her=True, her_goals=2, filter="on", timesteps=120, n_envs=1,
+        vec_env="dummy", net_arch=(16,), buffer_size=400, learning_starts=60, batch_size=16,
+        checkpoint_freq=120, max_episode_steps=30, progress_bar=False, out=str(tmp_path),
+        action_space="ee", control_dt=0.02,
+    )
+    res = train(cfg)
+    meta = json.loads(res.config_path.read_text())
+    assert meta["config"]["her"] and "Dict" in meta["observation_space"]
+    ev = C.EvaluateConfig(model=str(res.model_path), env=ENV, episodes=1, filter="on",
+                          max_episode_steps=8, out=str(tmp_path / "eval"), quiet=True,
+                          plots=False)
+    evaluate(ev)  # builds the goal observation from the run's config
+    assert json.loads((tmp_path / "eval" / "results.json").read_text())["summary"]["on"][
+        "steps"] == 8
+    # Loading for evaluation drops the training buffer; a flat env does not fit the model.
+    env = make_env(ENV, filter="on", action_space="ee", goal_observation=True, monitor=False)
+    model = load_model(res.model_path, env)
+    assert not isinstance(model.replay_buffer, HerReplayBuffer)
+    flat = make_env(ENV, filter="on", action_space="ee", monitor=False)
+    with pytest.raises(InvalidInputError, match="does not match the env"):
+        load_model(res.model_path, flat)
+    env.close()
+    flat.close()
 
 
 @needs_envs

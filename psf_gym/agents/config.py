@@ -87,6 +87,12 @@ class TrainConfig:
         None, "sac: entropy target of the automatic temperature [nats] (default -dim(A)); lower "
         "makes the learned mean carry the behaviour rather than the exploration noise"
     )
+    her: bool = _opt(
+        False, "sac/td3: hindsight experience replay (SB3's HerReplayBuffer, 'future' goals) on "
+        "a goal-conditioned dict observation; the env's goal-free action penalty is set to 0 so "
+        "relabeled rewards are exact"
+    )
+    her_goals: int = _opt(4, "--her: relabeled goals per real transition (n_sampled_goal)")
     max_minutes: float | None = _opt(
         None, "wall-clock training budget [min]: stop (and save) once it is spent"
     )
@@ -140,6 +146,13 @@ class TrainConfig:
                 f"target_entropy applies to --algo sac and must be finite, got "
                 f"{self.target_entropy} with --algo {self.algo}"
             )
+        _check_positive(her_goals=self.her_goals)
+        if self.her and self.algo == "ppo":
+            raise InvalidParameterError("--her needs an off-policy algorithm: --algo sac or td3")
+        if self.her and self.intervention_penalty:
+            raise InvalidParameterError(
+                "--her relabels rewards from goals alone; it needs --intervention-penalty 0, "
+                f"got {self.intervention_penalty}")
         if self.learning_starts is not None and self.learning_starts < 0:
             raise InvalidParameterError(f"learning_starts must be >= 0, got {self.learning_starts}")
         if self.intervention_penalty < 0:

@@ -173,7 +173,7 @@ def run_episodes(cfg: EvaluateConfig) -> tuple[dict[str, list[EpisodeTrace]], st
         env = make_env(
             cfg.env, filter=mode, seed=cfg.seed, max_episode_steps=cfg.max_episode_steps,
             wrapper_kwargs={"eps": eps, "resolution": resolution}, monitor=False,
-            action_space=action_space,
+            action_space=action_space, goal_observation=bool(_run_config(cfg).get("her", False)),
             env_kwargs={"control_dt": control_dt} if control_dt is not None else None,
         )
         try:

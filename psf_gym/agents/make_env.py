@@ -1,8 +1,9 @@
 """The explicit wrapper chain used for training and evaluation.
 
 ``gym.make(id)`` → ``PSFSafetyWrapper(enabled=filter == "on")`` → ``EndEffectorVelocityAction``
-(only for ``action_space="ee"``) → ``FlattenObservation`` (only for dict observations) →
-``Monitor``. ``filter="off"`` keeps the wrapper with the filter
+(only for ``action_space="ee"``) → ``GoalObservation`` (only for ``goal_observation=True``,
+the dict observation of hindsight relabeling) or ``FlattenObservation`` (for other dict
+observations) → ``Monitor``. ``filter="off"`` keeps the wrapper with the filter
 disabled so h, interventions-that-would-have-been and timings are still logged;
 ``filter="none"`` skips it altogether (the bare env, e.g. a throughput baseline or a
 non-psf-gym env such as ``Pendulum-v1``).
@@ -59,6 +60,7 @@ def make_env(
     monitor: bool = True,
     env_kwargs: dict[str, Any] | None = None,
     action_space: str = "joint",
+    goal_observation: bool = False,
 ) -> gym.Env:
     """Build one environment with the standard wrapper chain.
 
@@ -73,6 +75,9 @@ def make_env(
         env_kwargs: Extra ``gym.make`` keyword arguments.
         action_space: ``"joint"`` or ``"ee"`` (:class:`~psf_gym.wrappers.EndEffectorVelocityAction`
             outside the safety filter, which still filters joint velocities).
+        goal_observation: Split the observation into ``observation``/``achieved_goal``/
+            ``desired_goal`` (:class:`~psf_gym.wrappers.GoalObservation`; psf-gym reaching
+            envs only), as ``HerReplayBuffer`` needs.
 
     Returns:
         The wrapped env.
@@ -80,8 +85,10 @@ def make_env(
     check_env_id(env_id, filter)
     if action_space not in ACTION_SPACES:
         raise UnknownOptionError("action space", action_space, ACTION_SPACES)
-    if action_space == "ee" and env_id not in psf_env_ids():
-        raise UnknownOptionError("env id (action_space='ee')", env_id, psf_env_ids())
+    for wanted, what in ((action_space == "ee", "action_space='ee'"),
+                         (goal_observation, "goal_observation=True")):
+        if wanted and env_id not in psf_env_ids():
+            raise UnknownOptionError(f"env id ({what})", env_id, psf_env_ids())
     kwargs = dict(env_kwargs or {})
     if max_episode_steps is not None:
         kwargs["max_episode_steps"] = int(max_episode_steps)
@@ -96,7 +103,11 @@ def make_env(
         from psf_gym.wrappers import EndEffectorVelocityAction
 
         env = EndEffectorVelocityAction(env)
-    if isinstance(env.observation_space, gym.spaces.Dict):
+    if goal_observation:
+        from psf_gym.wrappers import GoalObservation
+
+        env = GoalObservation(env)
+    elif isinstance(env.observation_space, gym.spaces.Dict):
         env = gym.wrappers.FlattenObservation(env)
     if monitor:
         from stable_baselines3.common.monitor import Monitor

@@ -112,6 +112,14 @@ def _describe(space: Any) -> str:
     return f"{type(space).__name__}(shape={shape}, dtype={getattr(space, 'dtype', None)})"
 
 
+def _signature(space: Any) -> Any:
+    """Type and shape of a space; for a ``Dict``, those of each named subspace."""
+    sub = getattr(space, "spaces", None)
+    if isinstance(sub, dict):
+        return type(space), tuple((k, _signature(v)) for k, v in sorted(sub.items()))
+    return type(space), getattr(space, "shape", None)
+
+
 def load_model(path: str | Path, env: Any) -> Any:
     """Load a model saved by ``psf-gym train`` and check it fits ``env``.
 
@@ -124,12 +132,15 @@ def load_model(path: str | Path, env: Any) -> Any:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"model file not found: {path}")
-    model = algo_class(detect_algo(path)).load(path, device="cpu")
+    algo = detect_algo(path)
+    # Evaluation needs the policy only: a replay buffer of one slot instead of the trained
+    # one, and no HerReplayBuffer (which would insist on a training env at load time).
+    custom = ({"replay_buffer_class": None, "replay_buffer_kwargs": {}, "buffer_size": 1}
+              if algo != "ppo" else None)
+    model = algo_class(algo).load(path, device="cpu", custom_objects=custom)
     for what in ("observation_space", "action_space"):
         want, have = getattr(model, what), getattr(env, what)
-        if getattr(want, "shape", None) != getattr(have, "shape", None) or type(want) is not type(
-            have
-        ):
+        if _signature(want) != _signature(have):
             raise InvalidInputError(
                 f"model {path} does not match the env: its {what} is {_describe(want)}, "
                 f"the env's is {_describe(have)}"

@@ -75,6 +75,9 @@ def hyperparameters(cfg: TrainConfig) -> dict[str, Any]:
         )
         if cfg.target_entropy is not None:
             hp["target_entropy"] = float(cfg.target_entropy)
+        if cfg.her:
+            hp["replay_buffer_kwargs"] = {"n_sampled_goal": cfg.her_goals,
+                                          "goal_selection_strategy": "future"}
     return hp
 
 
@@ -87,6 +90,8 @@ def train_env_kwargs(cfg: TrainConfig) -> dict[str, Any] | None:
         kwargs["terminate_on_success"] = False
     if cfg.success_bonus is not None:
         kwargs["success_bonus"] = cfg.success_bonus
+    if cfg.her:  # relabeled rewards must be a function of the goals alone
+        kwargs["action_penalty"] = 0.0
     return kwargs or None
 
 
@@ -119,7 +124,7 @@ def train(cfg: TrainConfig) -> TrainResult:
     venv = make_vec_env(
         cfg.env, cfg.n_envs, filter=cfg.filter, seed=cfg.seed, vec_env=cfg.vec_env,
         max_episode_steps=cfg.max_episode_steps, wrapper_kwargs=wrapper_kwargs,
-        action_space=cfg.action_space,
+        action_space=cfg.action_space, goal_observation=cfg.her,
         env_kwargs=train_env_kwargs(cfg),
     )
     try:
@@ -128,8 +133,13 @@ def train(cfg: TrainConfig) -> TrainResult:
         if cfg.algo == "td3":
             dim = int(np.prod(venv.action_space.shape))
             kwargs["action_noise"] = NormalActionNoise(np.zeros(dim), 0.1 * np.ones(dim))
+        if cfg.her:
+            from stable_baselines3 import HerReplayBuffer
+
+            kwargs["replay_buffer_class"] = HerReplayBuffer
+        policy = "MultiInputPolicy" if cfg.her else "MlpPolicy"
         model = algo_class(cfg.algo)(
-            "MlpPolicy", venv, seed=cfg.seed, device=cfg.device, verbose=cfg.verbose, **kwargs
+            policy, venv, seed=cfg.seed, device=cfg.device, verbose=cfg.verbose, **kwargs
         )
         formats = ["csv", "tensorboard"] + (["stdout"] if cfg.verbose else [])
         model.set_logger(configure(str(out / "tb"), formats))

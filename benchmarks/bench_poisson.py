@@ -12,9 +12,13 @@ multigrid variants are timed round-robin so that load drift hits them alike):
   natural-layout float64 multigrid and red-black SOR (the paper's), and vs the session-3 cycle
   with 2 instead of :data:`~psf_gym.poisson.multigrid.NU_FINE` = 3 fine sweeps (``_nu2``);
 * warm update to 1e-4 from the previous 1e-6 solution after ONE obstacle or ALL obstacles moved
-  1 cm: the windowed local update (default path) vs the global warm multigrid
-  (``local.ENABLED = False``), with 2 fine sweeps, with float32 (``mixed.WARM = True``) and
-  float64 warm cycles, with float64 V-cycles, vs warm red-black SOR;
+  1 cm, in the dynamic-scene loop (the cached mask is the one before the move): the composite
+  update (``warm_*``: :mod:`psf_gym.poisson.composite` switched on, with the hierarchy patched
+  around the changed cells) vs the same with a rebuilt hierarchy (``hierarchy.PATCH = False``),
+  vs the solver's default path while ``composite.ENABLED`` is False (``warm_default_*``:
+  global float32 cycles, hierarchy patched around the change) and the same with the hierarchy
+  rebuilt (``warm_global_*``, session 4's default), vs float64 warm cycles and float64
+  V-cycles (both rebuilt), vs warm red-black SOR;
 * the torch backend on the CPU at <= 50^3 (and at full size on CUDA when available).
 
 Also printed: the per-kernel times of one V-cycle on the finest level, the bytes one cycle moves
@@ -32,7 +36,7 @@ from contextlib import contextmanager
 import numpy as np
 
 from psf_gym import poisson
-from psf_gym.poisson import hierarchy, local, multigrid
+from psf_gym.poisson import composite, hierarchy, local, multigrid
 from psf_gym.poisson import mixed as mixed_mod
 from psf_gym.poisson.hierarchy import get_hierarchy, invalidate_cache
 
@@ -112,12 +116,15 @@ _STORES: dict = {}
 @contextmanager
 def _config(mixed: bool = True, gamma: int | None = None, split: bool = True,
             local_update: bool = True, threads: int | None = None, coarse=np.float32,
-            nu_fine: int | None = None, warm_mixed: bool | None = None):
+            nu_fine: int | None = None, warm_mixed: bool | None = None,
+            composite_update: bool = False, patch: bool = True):
     """Temporarily switch solver variants (the baselines of the same run)."""
     saved = (mixed_mod.ENABLED, multigrid.COARSE_GAMMA, multigrid.SPLIT_FINE, local.ENABLED,
              poisson._threads.thread_mode(), hierarchy.COARSE_DTYPE,
-             getattr(hierarchy._CACHE, "store", None), multigrid.NU_FINE, mixed_mod.WARM)
+             getattr(hierarchy._CACHE, "store", None), multigrid.NU_FINE, mixed_mod.WARM,
+             composite.ENABLED, hierarchy.PATCH)
     mixed_mod.ENABLED, multigrid.SPLIT_FINE, local.ENABLED = mixed, split, local_update
+    composite.ENABLED, hierarchy.PATCH = composite_update, patch
     if nu_fine is not None:
         multigrid.NU_FINE = nu_fine
     if warm_mixed is not None:
@@ -138,6 +145,7 @@ def _config(mixed: bool = True, gamma: int | None = None, split: bool = True,
         poisson.set_threads(saved[4])
         hierarchy.COARSE_DTYPE = saved[5]
         multigrid.NU_FINE, mixed_mod.WARM = saved[7], saved[8]
+        composite.ENABLED, hierarchy.PATCH = saved[9], saved[10]
         if saved[6] is not None:
             hierarchy._CACHE.store = saved[6]
 
@@ -284,21 +292,25 @@ def main(grid: int = 100, repeats: int = 21, threads: int | str | None = None) -
     run("cold_sor", slow, free=free0, spacing=spacing, tol=1e-6, method="sor")
     for key, free1 in moves.items():
         warm = {"free": free1, "spacing": spacing, "tol": 1e-4, "initial": ref.h}
-        record([(f"warm_local_{key}", {}, previous_state, warm),
-                (f"warm_global_{key}", {"local_update": False}, None, warm),
-                (f"warm_global_nu2_{key}", {"local_update": False, "nu_fine": 2}, None, warm),
-                (f"warm_global_mixed_{key}", {"local_update": False, "warm_mixed": True}, None,
+        glob = {"composite_update": False}  # the solver's default while composite is off
+        comp = {"composite_update": True}
+        record([(f"warm_{key}", comp, previous_state, warm),
+                (f"warm_composite_rebuild_{key}", {**comp, "patch": False}, previous_state,
                  warm),
-                (f"warm_global_float64_{key}", {"local_update": False, "warm_mixed": False},
-                 None, warm),
+                (f"warm_default_{key}", glob, previous_state, warm),
+                (f"warm_global_{key}", glob, None, warm),
+                (f"warm_global_float64_{key}", {**glob, "warm_mixed": False}, None, warm),
                 (f"warm_global_vcycle64_{key}",
-                 {"local_update": False, "mixed": False, "gamma": 1, "coarse": np.float64},
-                 None, warm)])
-        res[f"local_speedup_vs_global_{key}"] = (res[f"warm_global_{key}_ms"]
-                                                 / res[f"warm_local_{key}_ms"])
-        res[f"local_speedup_vs_cold_sor_{key}"] = res["cold_sor_ms"] / res[f"warm_local_{key}_ms"]
+                 {**glob, "mixed": False, "gamma": 1, "coarse": np.float64}, None, warm)])
+        res[f"warm_speedup_vs_global_{key}"] = (res[f"warm_global_{key}_ms"]
+                                                / res[f"warm_{key}_ms"])
+        res[f"warm_default_speedup_vs_rebuild_{key}"] = (res[f"warm_global_{key}_ms"]
+                                                         / res[f"warm_default_{key}_ms"])
+        res[f"warm_speedup_vs_rebuild_{key}"] = (res[f"warm_composite_rebuild_{key}_ms"]
+                                                 / res[f"warm_{key}_ms"])
+        res[f"warm_speedup_vs_cold_sor_{key}"] = res["cold_sor_ms"] / res[f"warm_{key}_ms"]
         res[f"warm_speedup_vs_vcycle64_{key}"] = (res[f"warm_global_vcycle64_{key}_ms"]
-                                                  / res[f"warm_local_{key}_ms"])
+                                                  / res[f"warm_{key}_ms"])
     run("warm_sor_all", slow, free=moves["all"], spacing=spacing, tol=1e-4, initial=ref.h,
         method="sor")
     # torch's whole-grid red-black SOR is a GPU method: on the CPU it is timed at <= 50^3.
@@ -322,9 +334,6 @@ def main(grid: int = 100, repeats: int = 21, threads: int | str | None = None) -
     res["cold_speedup_vs_vcycle64"] = (res["cold_multigrid_vcycle64_ms"]
                                        / res["cold_multigrid_ms"])
     res["cold_speedup_vs_nu2"] = res["cold_multigrid_nu2_ms"] / res["cold_multigrid_ms"]
-    for key in moves:
-        res[f"warm_speedup_vs_nu2_{key}"] = (res[f"warm_global_nu2_{key}_ms"]
-                                             / res[f"warm_local_{key}_ms"])
     res.update(_kernel_profile(free0, spacing, repeats))
     _print(res, repeats)
     return res
@@ -356,10 +365,14 @@ def _print(res: dict, repeats: int) -> None:
     print(f"cold: {res['cold_speedup_vs_nu2']:.2f}x faster than with 2 fine sweeps per cycle "
           f"(NU_FINE = 2, the session-3 cycle)")
     for key in ("one", "all"):
-        print(f"warm, {key} moved: default {res[f'local_speedup_vs_global_{key}']:.2f}x vs "
-              f"global warm multigrid, {res[f'warm_speedup_vs_vcycle64_{key}']:.2f}x vs float64 "
-              f"V-cycles, {res[f'warm_speedup_vs_nu2_{key}']:.2f}x vs 2 fine sweeps, "
-              f"{res[f'local_speedup_vs_cold_sor_{key}']:.1f}x vs cold SOR")
+        print(f"warm, {key} moved: composite update {res[f'warm_speedup_vs_global_{key}']:.2f}x "
+              f"faster than the global warm multigrid (session 4), "
+              f"{res[f'warm_speedup_vs_rebuild_{key}']:.2f}x than with a rebuilt hierarchy, "
+              f"{res[f'warm_speedup_vs_vcycle64_{key}']:.2f}x than float64 V-cycles, "
+              f"{res[f'warm_speedup_vs_cold_sor_{key}']:.1f}x than cold SOR")
+        print(f"warm, {key} moved: default path (global cycles, hierarchy patched around the "
+              f"change) {res[f'warm_default_speedup_vs_rebuild_{key}']:.2f}x faster than with "
+              f"the hierarchy rebuilt (session 4)")
     kernels = {k[7:-3]: v for k, v in res.items() if k.startswith("kernel_") and k.endswith("_ms")}
     k64 = {k[9:-3]: v for k, v in res.items() if k.startswith("kernel64_") and k.endswith("_ms")}
     print(f"kernels of one cycle ({res['kernel_threads']} thread(s), median ms), float32 finest "

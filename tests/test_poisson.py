@@ -320,7 +320,7 @@ def test_local_update_matches_full_solve(local_spy, tol, monkeypatch):
         solve(free0, s, initial=prev.h, tol=1e-8)
         local_spy.clear()
         check_warm(solve(free1, s, initial=prev.h, tol=tol), free1, s, ref, tol)
-        assert local_spy == [None]  # by default too tight for the windows: global cycles
+        assert local_spy == []  # too tight for the windows: the composite update runs instead
         monkeypatch.setattr(local, "MIN_TOL", 0.0)  # still exercise windows + fallback
     solve(free0, s, initial=prev.h, tol=1e-8)  # cached mask = free0 again
     local_spy.clear()
@@ -346,7 +346,10 @@ def test_local_update_blocked_cells_zeroed_and_nonnegative(windows_at_any_tol, m
     assert np.all(out.h[10:14, 20:24, 20:24] == 0.0)
 
 
-def test_local_update_falls_back_for_large_change(local_spy):
+def test_local_update_falls_back_for_large_change(local_spy, monkeypatch):
+    from psf_gym.poisson import local
+
+    monkeypatch.setattr(local, "MIN_TOL", 0.0)  # the windowed update, not the composite one
     free0, s = two_spheres(radius=0.07)
     free1, _ = two_spheres(radius=0.3)  # most of the grid changes state
     prev = solve(free0, s, tol=1e-8)

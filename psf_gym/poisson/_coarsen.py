@@ -20,6 +20,23 @@ import numpy as np
 from numba import njit, prange
 
 
+@njit(inline="always")
+def _coarse_free(m, ci, cj, ck, require_all):
+    nf0 = m.shape[0] - 2
+    nf1 = m.shape[1] - 2
+    nf2 = m.shape[2] - 2
+    nfree = 0
+    for di in range(2):
+        for dj in range(2):
+            for dk in range(2):
+                i = 2 * ci - 1 + di
+                j = 2 * cj - 1 + dj
+                k = 2 * ck - 1 + dk
+                if i <= nf0 and j <= nf1 and k <= nf2 and m[i, j, k]:
+                    nfree += 1
+    return nfree == 8 if require_all else nfree > 0
+
+
 @njit(parallel=True, cache=True, fastmath=False)
 def coarsen_mask(m, mc, require_all):
     """Coarse mask from the 8 children (absent children of odd sizes count as blocked).
@@ -32,31 +49,83 @@ def coarsen_mask(m, mc, require_all):
     Returns:
         Number of free coarse cells.
     """
-    nf0 = m.shape[0] - 2
-    nf1 = m.shape[1] - 2
-    nf2 = m.shape[2] - 2
     count = 0
     for ci in prange(1, mc.shape[0] - 1):
         for cj in range(1, mc.shape[1] - 1):
             for ck in range(1, mc.shape[2] - 1):
-                nfree = 0
-                for di in range(2):
-                    for dj in range(2):
-                        for dk in range(2):
-                            i = 2 * ci - 1 + di
-                            j = 2 * cj - 1 + dj
-                            k = 2 * ck - 1 + dk
-                            if i <= nf0 and j <= nf1 and k <= nf2 and m[i, j, k]:
-                                nfree += 1
-                free = nfree == 8 if require_all else nfree > 0
+                free = _coarse_free(m, ci, cj, ck, require_all)
                 mc[ci, cj, ck] = 1 if free else 0
                 count += 1 if free else 0
     return count
 
 
+@njit(cache=True, fastmath=False)
+def coarsen_mask_box(m, mc, lo, hi):
+    """:func:`coarsen_mask` (all children free) on the padded coarse cells ``[lo, hi)`` only.
+
+    Args:
+        m: Fine padded uint8 mask.
+        mc: Coarse padded uint8 mask, updated on the box.
+        lo, hi: (3,) int padded coarse index bounds, inside ``[1, shape - 1)``.
+
+    Returns:
+        Change of the number of free coarse cells.
+    """
+    delta = 0
+    for ci in range(lo[0], hi[0]):
+        for cj in range(lo[1], hi[1]):
+            for ck in range(lo[2], hi[2]):
+                free = _coarse_free(m, ci, cj, ck, True)
+                delta += (1 if free else 0) - np.int64(mc[ci, cj, ck])
+                mc[ci, cj, ck] = 1 if free else 0
+    return delta
+
+
 @njit(inline="always")
 def _fine_theta(thf, base, d, i, j, k):
     return 1.0 if base else thf[d, i, j, k]
+
+
+@njit(inline="always")
+def _cell_coefficients(mf, thf, base, mc, thc, dc, ci, cj, ck):
+    nfree = (mc[ci - 1, cj, ck] + mc[ci + 1, cj, ck] + mc[ci, cj - 1, ck]
+             + mc[ci, cj + 1, ck] + mc[ci, cj, ck - 1] + mc[ci, cj, ck + 1])
+    if mc[ci, cj, ck] == 0 or nfree == 6:
+        dc[ci, cj, ck] = 6.0  # θ is only ever read on blocked faces
+    else:
+        diag = 0.0
+        for a in range(3):
+            for sg in range(2):
+                step = 1 if sg else -1
+                d = 2 * a + sg
+                nb0 = ci + step if a == 0 else ci
+                nb1 = cj + step if a == 1 else cj
+                nb2 = ck + step if a == 2 else ck
+                if mc[nb0, nb1, nb2]:
+                    diag += 1.0
+                    continue
+                total = 0.0
+                for u in range(2):
+                    for v in range(2):
+                        # child on the blocked side, then 1 and 2 fine cells beyond it
+                        f0 = 2 * ci - 1 + _off(a, 0, sg, u, v)
+                        f1 = 2 * cj - 1 + _off(a, 1, sg, u, v)
+                        f2 = 2 * ck - 1 + _off(a, 2, sg, u, v)
+                        e0 = step if a == 0 else 0
+                        e1 = step if a == 1 else 0
+                        e2 = step if a == 2 else 0
+                        if not _free(mf, f0 + e0, f1 + e1, f2 + e2):
+                            total += 0.5 + _fine_theta(thf, base, d, f0, f1, f2)
+                        elif not _free(mf, f0 + 2 * e0, f1 + 2 * e1, f2 + 2 * e2):
+                            total += 1.5 + _fine_theta(
+                                thf, base, d, f0 + e0, f1 + e1, f2 + e2
+                            )
+                        else:
+                            total += 3.5
+                theta = 0.125 * total  # mean over 4 lines, / 2 for coarse units
+                thc[d, ci, cj, ck] = theta
+                diag += 1.0 / theta
+        dc[ci, cj, ck] = diag
 
 
 @njit(parallel=True, cache=True, fastmath=False)
@@ -74,44 +143,17 @@ def boundary_coefficients(mf, thf, base, mc, thc, dc):
     for ci in prange(1, mc.shape[0] - 1):
         for cj in range(1, mc.shape[1] - 1):
             for ck in range(1, mc.shape[2] - 1):
-                nfree = (mc[ci - 1, cj, ck] + mc[ci + 1, cj, ck] + mc[ci, cj - 1, ck]
-                         + mc[ci, cj + 1, ck] + mc[ci, cj, ck - 1] + mc[ci, cj, ck + 1])
-                if mc[ci, cj, ck] == 0 or nfree == 6:
-                    dc[ci, cj, ck] = 6.0  # θ is only ever read on blocked faces
-                    continue
-                diag = 0.0
-                for a in range(3):
-                    for sg in range(2):
-                        step = 1 if sg else -1
-                        d = 2 * a + sg
-                        nb0 = ci + step if a == 0 else ci
-                        nb1 = cj + step if a == 1 else cj
-                        nb2 = ck + step if a == 2 else ck
-                        if mc[nb0, nb1, nb2]:
-                            diag += 1.0
-                            continue
-                        total = 0.0
-                        for u in range(2):
-                            for v in range(2):
-                                # child on the blocked side, then 1 and 2 fine cells beyond it
-                                f0 = 2 * ci - 1 + _off(a, 0, sg, u, v)
-                                f1 = 2 * cj - 1 + _off(a, 1, sg, u, v)
-                                f2 = 2 * ck - 1 + _off(a, 2, sg, u, v)
-                                e0 = step if a == 0 else 0
-                                e1 = step if a == 1 else 0
-                                e2 = step if a == 2 else 0
-                                if not _free(mf, f0 + e0, f1 + e1, f2 + e2):
-                                    total += 0.5 + _fine_theta(thf, base, d, f0, f1, f2)
-                                elif not _free(mf, f0 + 2 * e0, f1 + 2 * e1, f2 + 2 * e2):
-                                    total += 1.5 + _fine_theta(
-                                        thf, base, d, f0 + e0, f1 + e1, f2 + e2
-                                    )
-                                else:
-                                    total += 3.5
-                        theta = 0.125 * total  # mean over 4 lines, / 2 for coarse units
-                        thc[d, ci, cj, ck] = theta
-                        diag += 1.0 / theta
-                dc[ci, cj, ck] = diag
+                _cell_coefficients(mf, thf, base, mc, thc, dc, ci, cj, ck)
+
+
+@njit(cache=True, fastmath=False)
+def boundary_coefficients_box(mf, thf, base, mc, thc, dc, lo, hi):
+    """:func:`boundary_coefficients` on the padded coarse cells ``[lo, hi)`` only (a patch
+    after a local change of ``mf``: see ``Hierarchy.build``)."""
+    for ci in range(lo[0], hi[0]):
+        for cj in range(lo[1], hi[1]):
+            for ck in range(lo[2], hi[2]):
+                _cell_coefficients(mf, thf, base, mc, thc, dc, ci, cj, ck)
 
 
 @njit(inline="always")

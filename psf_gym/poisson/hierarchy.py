@@ -23,6 +23,7 @@ from psf_gym.poisson import _coarsen as co
 from psf_gym.poisson import _extrap as ex
 from psf_gym.poisson import _stencil as st
 from psf_gym.poisson import _warm as wk
+from psf_gym.poisson._patch import patch_levels
 
 if TYPE_CHECKING:
     from psf_gym.poisson.split_level import SplitFine
@@ -38,6 +39,13 @@ stopping test) is float64 either way. float32 doubles the SIMD lanes of their ke
 are compute-bound (level 1 cost ~40% of a cycle in float64)."""
 COARSEST_MAX_CELLS = 64
 """Coarsening stops once a level has at most this many cells."""
+PATCH = True
+"""After :meth:`Hierarchy.patch`, update the coarse levels only around the changed cells
+(:mod:`._patch`); False: rebuild them (the benchmark baseline)."""
+PATCH_MAX_FRACTION = 0.05
+"""Patch only while the changed boxes cover at most this fraction of the fine grid (100^3
+benchmark, 2 threads: one obstacle moved, one box of ~3%: 31.3 vs 32.5 ms per warm solve; all
+ten moved, boxes ~1/3 of the grid: patching made it 44.1 vs 34.8 ms)."""
 
 
 class Level:
@@ -163,6 +171,7 @@ class Hierarchy:
         self._split: SplitFine | None = None
         self._split_ok = False
         self._twins: dict[int, SplitFine] = {}
+        self._pending: list | None = None  # changed fine boxes since the last valid coarsening
 
     def split_fine(self) -> SplitFine:
         """The split-layout twin of level 0 with the mask of the last :meth:`build`."""
@@ -208,7 +217,15 @@ class Hierarchy:
             fine.nfree = int(st.load_mask(fine.m, free))
             self._last = free.copy()
             self._split_ok = False
-        self._coarsen()
+            self._pending = None
+        pending, self._pending = self._pending, None
+        if pending is not None and (sum(int(np.prod(hi - lo)) for lo, hi in pending)
+                                    > PATCH_MAX_FRACTION * np.prod(self.shape)):
+            pending = None  # the serial box kernels would cost more than a parallel rebuild
+        if (not PATCH or pending is None or len(self.levels) != len(self._all)
+                or not patch_levels(self.levels, pending)):
+            self._coarsen()
+        self._coarse_ok = True
         return fine.nfree
 
     def _coarsen(self) -> None:
@@ -235,18 +252,26 @@ class Hierarchy:
     def patch(self, free: np.ndarray, idx: np.ndarray, count: int) -> None:
         """Set the fine mask to ``free`` given the ``count`` cells ``idx`` where it changed.
 
-        Costs O(count); the coarse levels are rebuilt by the next :meth:`build` only.
+        Costs O(count); the next :meth:`build` patches the coarse levels around the changed
+        cells (:mod:`._patch`) instead of rebuilding them.
         """
         wk.patch_mask(self._all[0].m, free, idx, count)
         sel = tuple(idx[:count].T)
         self._last[sel] = free[sel]
         self._all[0].nfree = int(np.count_nonzero(free))
+        if self._coarse_ok:
+            self._pending = []  # the coarse levels are valid for the mask before this patch
+        if self._pending is not None and count:
+            from psf_gym.poisson.local import window_boxes
+
+            self._pending.extend(window_boxes(idx[:count], self.shape, margin=0))
         self._coarse_ok = False
         self._split_ok = False
 
     def invalidate(self) -> None:
         """Forget the cached free set so that the next :meth:`build` rebuilds every level."""
         self._last = None
+        self._pending = None
 
 
 _CACHE = threading.local()

@@ -26,7 +26,9 @@ import math
 import numpy as np
 
 from psf_gym.errors import SolverError
+from psf_gym.poisson import hierarchy as hierarchy_mod
 from psf_gym.poisson import mixed
+from psf_gym.poisson._composite import diff_mask_par
 from psf_gym.poisson._problem import Problem, bad_initial_error
 from psf_gym.poisson._split_io import gather_changed, load_counting
 from psf_gym.poisson._threads import refresh as refresh_threads
@@ -65,6 +67,9 @@ W_SWEEPS = 1
 many as the V-cycle's 1 + 2 (level 1's natural-layout kernel is ~3x slower per cell than the
 finest level's split one). 2 after the last correction: same cycle count, +25% level-1
 sweeps."""
+PATCH_MAX_CHANGED = 0.002
+"""A warm start whose mask differs from the cached one in at most this fraction of the cells
+patches the hierarchy around them (:mod:`._patch`) instead of rebuilding it."""
 COARSEST_SWEEPS = 24
 """Box-optimal SOR sweeps on a coarsest level of <= 64 cells (error reduction > 1e-6)."""
 
@@ -150,6 +155,21 @@ def _relax_changed(prob: Problem, nat: Level, fine, b0, bc: float, const: bool,
         fine.relax_around(b0, bc, const, idx, count)
 
 
+def _patch_mask(prob: Problem, hier: Hierarchy) -> None:
+    # A warm start after a local change: patch the cached hierarchy around the changed cells
+    # (:mod:`._patch`) instead of rebuilding its coarse levels; a large change rebuilds.
+    prev = hier.last_free
+    if (prev is None or not hier.levels or hier.levels[0].spacing != prob.spacing
+            or not hierarchy_mod.PATCH):
+        return
+    # (The cap keeps large changes off the serial patch kernels: on the 100^3 benchmark one
+    # obstacle moved 1 cm changes 389 cells, all ten 5056.)
+    idx = np.empty((int(PATCH_MAX_CHANGED * prob.free.size) + 16, 3), dtype=np.int64)
+    count = int(diff_mask_par(prob.free, prev, idx))
+    if 0 < count <= len(idx):
+        hier.patch(prob.free, idx, count)
+
+
 def solve_multigrid(
     prob: Problem, omega: float | None = None, hier: Hierarchy | None = None,
     local: bool = True,
@@ -157,8 +177,9 @@ def solve_multigrid(
     """Run multigrid on a validated problem.
 
     A warm start with constant forcing first tries the windowed update of
-    :mod:`psf_gym.poisson.local`; when its exact global residual misses ``tol`` the global
-    cycles continue from its iterate (its window cycles count in the iterations).
+    :mod:`psf_gym.poisson.local` (``tol >= local.MIN_TOL``) or the composite update of
+    :mod:`psf_gym.poisson.composite` (tighter ``tol``); when its exact global residual misses
+    ``tol`` the global cycles continue from its iterate (its cycles count in the iterations).
 
     Args:
         prob: Validated problem.
@@ -175,13 +196,25 @@ def solve_multigrid(
         hier = get_hierarchy(prob.shape)
     loaded, iterations = False, 0
     if local and prob.initial is not None:
-        from psf_gym.poisson.local import try_local
+        from psf_gym.poisson import local as windowed
+        from psf_gym.poisson.composite import try_composite
 
-        out = try_local(prob, hier, omega)
-        if out is not None:
-            if out.done:
-                return out.h, out.residual, out.iterations, True
-            loaded, iterations = True, min(out.iterations, max_iter)
+        if prob.tol >= windowed.MIN_TOL:
+            out = windowed.try_local(prob, hier, omega)
+            if out is not None:
+                if out.done:
+                    return out.h, out.residual, out.iterations, True
+                loaded, iterations = True, min(out.iterations, max_iter)
+        else:
+            comp = try_composite(prob, hier, omega)
+            if comp is not None:
+                if comp.done:
+                    return comp.h, comp.residual, comp.iterations, True
+                # Global cycles continue from the assembled iterate (exact residual above tol).
+                prob = prob._replace(initial=comp.h)
+                iterations = min(comp.iterations, max_iter)
+    if prob.initial is not None:
+        _patch_mask(prob, hier)
     hier.build(prob.free, prob.spacing)
     nat = hier.levels[0]
     fine: SplitFine | Level = hier.split_fine() if SPLIT_FINE else nat

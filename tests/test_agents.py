@@ -405,7 +405,7 @@ def test_hindsight_replay_trains_and_evaluates_on_the_goal_observation(tmp_path)
         env=ENV, algo="sac", her=True, her_goals=2, filter="on", timesteps=120, n_envs=1,
         vec_env="dummy", net_arch=(16,), buffer_size=400, learning_starts=60, batch_size=16,
         checkpoint_freq=120, max_episode_steps=30, progress_bar=False, out=str(tmp_path),
-        action_space="ee", control_dt=0.02,
+        action_space="ee", control_dt=0.02, resolution=0.04,
     )
     res = train(cfg)
     meta = json.loads(res.config_path.read_text())
@@ -417,10 +417,11 @@ def test_hindsight_replay_trains_and_evaluates_on_the_goal_observation(tmp_path)
     assert json.loads((tmp_path / "eval" / "results.json").read_text())["summary"]["on"][
         "steps"] == 8
     # Loading for evaluation drops the training buffer; a flat env does not fit the model.
-    env = make_env(ENV, filter="on", action_space="ee", goal_observation=True, monitor=False)
+    # The spaces do not depend on the filter: build the chains without it (cheaper).
+    env = make_env(ENV, filter="none", action_space="ee", goal_observation=True, monitor=False)
     model = load_model(res.model_path, env)
     assert not isinstance(model.replay_buffer, HerReplayBuffer)
-    flat = make_env(ENV, filter="on", action_space="ee", monitor=False)
+    flat = make_env(ENV, filter="none", action_space="ee", monitor=False)
     with pytest.raises(InvalidInputError, match="does not match the env"):
         load_model(res.model_path, flat)
     env.close()

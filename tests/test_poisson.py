@@ -283,20 +283,11 @@ def two_spheres(n=56, shift=0.0, radius=0.07):
 
 
 @pytest.fixture
-def local_spy(monkeypatch):
+def local_spy(record_calls):
     """Records every outcome of the windowed update (None = it did not apply)."""
     from psf_gym.poisson import local
 
-    seen = []
-    real = local.try_local
-
-    def spy(prob, hier, omega):
-        out = real(prob, hier, omega)
-        seen.append(out)
-        return out
-
-    monkeypatch.setattr(local, "try_local", spy)
-    return seen
+    return record_calls(local, "try_local")
 
 
 def check_warm(out, free, s, ref, tol):

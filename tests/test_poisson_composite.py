@@ -33,20 +33,11 @@ def composite_on(monkeypatch):
 
 
 @pytest.fixture
-def composite_spy(monkeypatch):
+def composite_spy(record_calls):
     """Records every outcome of the composite update (None = it did not apply)."""
     from psf_gym.poisson import composite
 
-    seen = []
-    real = composite.try_composite
-
-    def spy(prob, hier, omega):
-        out = real(prob, hier, omega)
-        seen.append(out)
-        return out
-
-    monkeypatch.setattr(composite, "try_composite", spy)
-    return seen
+    return record_calls(composite, "try_composite")
 
 
 def _levels_equal(a, b):

@@ -169,11 +169,12 @@ def run_episodes(cfg: EvaluateConfig) -> tuple[dict[str, list[EpisodeTrace]], st
     action_space = action_space_of(cfg)
     control_dt = control_dt_of(cfg)
     eps, resolution = filter_settings_of(cfg)
+    goal_observation = bool(_run_config(cfg).get("her", False))  # a HER policy's dict obs
     for mode in cfg.modes:
         env = make_env(
             cfg.env, filter=mode, seed=cfg.seed, max_episode_steps=cfg.max_episode_steps,
             wrapper_kwargs={"eps": eps, "resolution": resolution}, monitor=False,
-            action_space=action_space, goal_observation=bool(_run_config(cfg).get("her", False)),
+            action_space=action_space, goal_observation=goal_observation,
             env_kwargs={"control_dt": control_dt} if control_dt is not None else None,
         )
         try:

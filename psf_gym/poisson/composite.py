@@ -109,24 +109,12 @@ def aligned_boxes(idx: np.ndarray, shape: tuple[int, int, int], margin: int | No
         upper corners even or the grid size; any two boxes at least 2 cells apart along
         some axis.
     """
-    from psf_gym.poisson.local import window_boxes
+    from psf_gym.poisson.local import merge_boxes, window_boxes
 
     n = np.asarray(shape, dtype=np.int64)
     boxes = [(lo - lo % 2, np.minimum(hi + hi % 2, n))
              for lo, hi in window_boxes(idx, shape, margin=MARGIN if margin is None else margin)]
-    merged = True
-    while merged:
-        merged = False
-        for a in range(len(boxes)):
-            for b in range(a + 1, len(boxes)):
-                (lo1, hi1), (lo2, hi2) = boxes[a], boxes[b]
-                if np.all(lo1 < hi2 + 2) and np.all(lo2 < hi1 + 2):
-                    boxes[a] = (np.minimum(lo1, lo2), np.maximum(hi1, hi2))
-                    del boxes[b]
-                    merged = True
-                    break
-            if merged:
-                break
+    boxes = merge_boxes(boxes, gap=2)
     out = np.zeros((len(boxes), 6), dtype=np.int64)
     for r, (lo, hi) in enumerate(boxes):
         out[r, :3], out[r, 3:] = lo, hi

@@ -91,14 +91,18 @@ class LocalOutcome(NamedTuple):
     windows: int
 
 
-def _merge(boxes: list[list[np.ndarray]]) -> list[list[np.ndarray]]:
+def merge_boxes(boxes: list, gap: int = 0) -> list:
+    """Merge half-open boxes ``(lo (3,), hi (3,))`` until no two are closer than ``gap``
+    cells along every axis (``gap=0``: until none overlap); merged boxes are the bounding
+    boxes of their parts."""
+    boxes = list(boxes)
     merged = True
     while merged:
         merged = False
         for a in range(len(boxes)):
             for b in range(a + 1, len(boxes)):
                 (lo1, hi1), (lo2, hi2) = boxes[a], boxes[b]
-                if np.all(lo1 < hi2) and np.all(lo2 < hi1):
+                if np.all(lo1 < hi2 + gap) and np.all(lo2 < hi1 + gap):
                     boxes[a] = [np.minimum(lo1, lo2), np.maximum(hi1, hi2)]
                     del boxes[b]
                     merged = True
@@ -135,7 +139,7 @@ def window_boxes(idx: np.ndarray, shape: tuple[int, int, int], margin: int | Non
     np.maximum.at(hi, comp, idx)
     lo = np.maximum(lo - margin, 0)
     hi = np.minimum(hi + margin + 1, n)
-    boxes = _merge([[lo[c], hi[c]] for c in range(ncomp)])
+    boxes = merge_boxes([[lo[c], hi[c]] for c in range(ncomp)])
     out = []
     for blo, bhi in boxes:
         size = np.minimum(-(-(bhi - blo) // BLOCK) * BLOCK, n)

@@ -72,6 +72,7 @@ def run_episode(
     env_kwargs: dict | None = None,
     wrapper_kwargs: dict | None = None,
     stop_on_success: bool = True,
+    stop_on_collision: bool = False,
 ) -> EpisodeStats:
     """Play one episode and report what happened on true geometry.
 
@@ -86,6 +87,9 @@ def run_episode(
         env_kwargs: Extra ``gym.make`` kwargs.
         wrapper_kwargs: Extra :class:`PSFSafetyWrapper` kwargs.
         stop_on_success: End the episode when the task reports success.
+        stop_on_collision: End the episode at its first colliding step (for runs that only
+            ask whether a controller collides; ``min_distance`` is then the smallest one
+            up to that step).
     """
     own = env is None
     if own:
@@ -113,6 +117,8 @@ def run_episode(
         intervened += int(psf["intervened"])
         success = success or bool(info.get("is_success", False))
         if (terminated and (stop_on_success or not success)) or truncated:
+            break
+        if stop_on_collision and collided_steps:
             break
     if own:
         env.close()

@@ -153,9 +153,8 @@ def test_pickles_and_records_constructor_args(env):
     clone.close()
 
 
-@pytest.mark.parametrize("algo", ["ppo", "sac"])
 @pytest.mark.parametrize("vec", ["dummy", "subproc"])
-def test_stable_baselines3_trains_through_the_wrapper(algo, vec):
+def test_stable_baselines3_trains_through_the_wrapper(vec):
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
@@ -165,15 +164,16 @@ def test_stable_baselines3_trains_through_the_wrapper(algo, vec):
 
         return PSFSafetyWrapper(gym.make(CLUTTER, max_episode_steps=50), resolution=0.04)
 
+    # PPO and SAC share one vectorized env: starting the worker processes is most of the cost
     venv = make_vec_env(make, n_envs=2 if vec == "subproc" else 1,
                         vec_env_cls=SubprocVecEnv if vec == "subproc" else DummyVecEnv)
     kwargs = {"policy_kwargs": {"net_arch": [16]}, "seed": 0, "device": "cpu"}
-    if algo == "ppo":
-        model = PPO("MlpPolicy", venv, n_steps=32, batch_size=32, n_epochs=1, **kwargs)
-    else:
-        model = SAC("MlpPolicy", venv, learning_starts=16, buffer_size=500, batch_size=16,
-                    **kwargs)
-    model.learn(64)
+    models = [PPO("MlpPolicy", venv, n_steps=32, batch_size=32, n_epochs=1, **kwargs),
+              SAC("MlpPolicy", venv, learning_starts=16, buffer_size=500, batch_size=16,
+                  **kwargs)]
+    for model in models:
+        model.learn(64)
+        assert model.num_timesteps >= 64
     venv.close()
 
 

@@ -26,38 +26,49 @@ import numba as nb
 import numpy as np
 
 from psf_gym.errors import InvalidParameterError
+from psf_gym.poisson._threads import kernel_threads
 
 #: Occupied layers [cells] that get a negative value; deeper cells keep the last one.
 INTERIOR_LAYERS = 8
 
 
-@nb.njit(cache=True, boundscheck=False)
+_X_BLOCKS = 4
+"""Blocks of j rows that the x pass of :func:`_layers` runs in parallel (each walks all of i)."""
+
+
+@nb.njit(parallel=True, cache=True, boundscheck=False)
 def _layers(free, cap, label):
     """6-connected (city-block) distance of each occupied cell to the free set, capped at
     ``cap``; 0 on free cells (``label``: int16).
 
     The L1 metric is separable: the exact capped transform is three 1-D min-plus passes with
     the kernel |δ|, each a forward and a backward sweep of ``d = min(d, d_prev + 1)``. The x
-    and y sweeps combine whole contiguous rows (SIMD loops, no branch); the z sweep follows
-    the contiguous axis, so it walks k outermost and the ny rows of a slab are independent
-    chains. Same labels as two raster sweeps over the half-neighbourhoods, which branched on
-    every cell (1.9x slower at 100³, the pass alone, warm cache). Capping inside the passes
-    is exact: a minimum below ``cap`` is reached through terms that are all below ``cap``.
+    pass runs along i over contiguous blocks of rows (SIMD loops, no branch), the
+    :data:`_X_BLOCKS` blocks of j in parallel; the y and z passes stay inside one i-slab,
+    slabs in parallel, and the z sweep follows the contiguous axis, so it walks k outermost
+    and the ny rows of a slab are independent chains. Same labels as two raster sweeps over
+    the half-neighbourhoods, which branched on every cell (1.9x slower at 100³, the pass
+    alone, warm cache). Capping inside the passes is exact: a minimum below ``cap`` is
+    reached through terms that are all below ``cap``. Integer minima: the labels do not
+    depend on the thread count.
     """
     nx, ny, nz = free.shape
-    f, d = free.reshape(free.size), label.reshape(label.size)
-    c, one = np.int16(cap), np.int16(1)
-    for p in range(f.shape[0]):
-        d[p] = np.int16(0) if f[p] else c
-    for i in range(1, nx):
+    c, one, zero = np.int16(cap), np.int16(1), np.int16(0)
+    for i in nb.prange(nx):
         for j in range(ny):
             for k in range(nz):
-                label[i, j, k] = min(label[i, j, k], np.int16(label[i - 1, j, k] + one))
-    for i in range(nx - 2, -1, -1):
-        for j in range(ny):
-            for k in range(nz):
-                label[i, j, k] = min(label[i, j, k], np.int16(label[i + 1, j, k] + one))
-    for i in range(nx):
+                label[i, j, k] = zero if free[i, j, k] else c
+    for b in nb.prange(_X_BLOCKS):
+        j0, j1 = b * ny // _X_BLOCKS, (b + 1) * ny // _X_BLOCKS
+        for i in range(1, nx):
+            for j in range(j0, j1):
+                for k in range(nz):
+                    label[i, j, k] = min(label[i, j, k], np.int16(label[i - 1, j, k] + one))
+        for i in range(nx - 2, -1, -1):
+            for j in range(j0, j1):
+                for k in range(nz):
+                    label[i, j, k] = min(label[i, j, k], np.int16(label[i + 1, j, k] + one))
+    for i in nb.prange(nx):
         for j in range(1, ny):
             for k in range(nz):
                 label[i, j, k] = min(label[i, j, k], np.int16(label[i, j - 1, k] + one))
@@ -72,34 +83,71 @@ def _layers(free, cap, label):
                 label[i, j, k] = min(label[i, j, k], np.int16(label[i, j, k + 1] + one))
 
 
-@nb.njit(cache=True)
+@nb.njit(inline="always")
+def _touches_layer_one(label, i, j, k):
+    nx, ny, nz = label.shape
+    return ((i > 0 and label[i - 1, j, k] == 1) or (i < nx - 1 and label[i + 1, j, k] == 1)
+            or (j > 0 and label[i, j - 1, k] == 1) or (j < ny - 1 and label[i, j + 1, k] == 1)
+            or (k > 0 and label[i, j, k - 1] == 1) or (k < nz - 1 and label[i, j, k + 1] == 1))
+
+
+@nb.njit(parallel=True, cache=True, boundscheck=False)
 def _first_free_mean(h, label):
-    """Mean value of the free cells with an occupied 6-neighbour (the first free layer)."""
+    """Mean value of the free cells with an occupied 6-neighbour (the first free layer).
+
+    Per-slab partial sums added in slab order, so the mean does not depend on the thread
+    count; the rows' interior cells (no grid face next to them) are a branch-free loop into
+    elementwise accumulators over k (a scalar float sum cannot be vectorized without
+    reassociating it).
+    """
     nx, ny, nz = h.shape
+    sums = np.zeros(nx)
+    counts = np.zeros(nx, dtype=np.int64)
+    for i in nb.prange(nx):
+        total = 0.0
+        count = 0
+        acc = np.zeros(nz)
+        hits = np.zeros(nz, dtype=np.int64)
+        for j in range(ny):
+            inner = 0 < i < nx - 1 and 0 < j < ny - 1
+            # (inner rows: only their two end cells here, the rest below)
+            kstep = nz - 1 if inner and nz > 1 else 1
+            for k in range(0, nz, kstep):
+                if label[i, j, k] == 0 and _touches_layer_one(label, i, j, k):
+                    total += h[i, j, k]
+                    count += 1
+            if inner and nz > 2:
+                lm, lp, jm, jp, row, hr = (label[i - 1, j], label[i + 1, j], label[i, j - 1],
+                                           label[i, j + 1], label[i, j], h[i, j])
+                for k in range(1, nz - 1):
+                    hit = (row[k] == 0) & ((lm[k] == 1) | (lp[k] == 1) | (jm[k] == 1)
+                                           | (jp[k] == 1) | (row[k - 1] == 1)
+                                           | (row[k + 1] == 1))
+                    acc[k] += hr[k] if hit else 0.0
+                    hits[k] += 1 if hit else 0
+        for k in range(nz):
+            total += acc[k]
+            count += hits[k]
+        sums[i] = total
+        counts[i] = count
     total = 0.0
     count = 0
     for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
-                if label[i, j, k] != 0:
-                    continue
-                if ((i > 0 and label[i - 1, j, k] == 1) or (i < nx - 1 and label[i + 1, j, k] == 1)
-                        or (j > 0 and label[i, j - 1, k] == 1)
-                        or (j < ny - 1 and label[i, j + 1, k] == 1)
-                        or (k > 0 and label[i, j, k - 1] == 1)
-                        or (k < nz - 1 and label[i, j, k + 1] == 1)):
-                    total += h[i, j, k]
-                    count += 1
+        total += sums[i]
+        count += counts[i]
     return total / count if count else 0.0
 
 
-@nb.njit(cache=True, boundscheck=False)
+@nb.njit(parallel=True, cache=True, boundscheck=False)
 def _fill(h, label, slope, layers, out):
+    nx = h.shape[0]
     n = h.size
+    step = n // nx if nx else 0
     hf, lf, of = h.reshape(n), label.reshape(n), out.reshape(n)
-    for c in range(n):
-        lab = lf[c]
-        of[c] = hf[c] if lab == 0 else -slope * min(lab, layers)
+    for i in nb.prange(nx):
+        for c in range(i * step, (i + 1) * step):
+            lab = lf[c]
+            of[c] = hf[c] if lab == 0 else -slope * min(lab, layers)
 
 
 def extend_interior(h: np.ndarray, free: np.ndarray, layers: int = INTERIOR_LAYERS,
@@ -132,7 +180,9 @@ def extend_interior(h: np.ndarray, free: np.ndarray, layers: int = INTERIOR_LAYE
             f"out must be a writeable C-contiguous float64 array of shape {h.shape} that does "
             "not overlap h")
     label = np.empty(h.shape, dtype=np.int16)
-    _layers(free, int(layers) + 1, label)
-    slope = float(_first_free_mean(h, label))
-    _fill(h, label, max(slope, 0.0), int(layers), out)
+    # All cores only while the machine is otherwise idle (see psf_gym.poisson._threads).
+    with kernel_threads():
+        _layers(free, int(layers) + 1, label)
+        slope = float(_first_free_mean(h, label))
+        _fill(h, label, max(slope, 0.0), int(layers), out)
     return out

@@ -113,3 +113,24 @@ def test_slope_is_the_mean_of_the_first_free_layer_and_out_is_filled():
         extend_interior(h, free, out=np.empty((9, 8, 6)))
     with pytest.raises(InvalidParameterError, match="layers"):
         extend_interior(h, free, layers=0)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000))
+def test_first_free_layer_mean_on_any_shape(seed):
+    from psf_gym.interior import _first_free_mean, _layers
+
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(v) for v in rng.integers(1, 9, 3))
+    free = rng.random(shape) < rng.uniform(0.1, 0.9)
+    h = np.where(free, rng.uniform(0.1, 1.0, shape), 0.0)
+    label = np.empty(shape, dtype=np.int16)
+    _layers(free, 3, label)
+    occ = np.pad(~free, 1, constant_values=False)
+    near = np.zeros_like(free)
+    for a in range(3):
+        for s in (-1, 1):
+            near |= np.roll(occ, s, axis=a)[1:-1, 1:-1, 1:-1]
+    first = free & near
+    expected = h[first].mean() if first.any() else 0.0
+    assert _first_free_mean(h, label) == pytest.approx(expected, rel=1e-12)

@@ -24,6 +24,7 @@ import numpy as np
 from psf_gym.envs import control as ctl
 from psf_gym.envs import generation as gen
 from psf_gym.envs import observation as ob
+from psf_gym.envs import obstacle_sim as osim
 from psf_gym.envs import obstacles as obs
 from psf_gym.envs import scene
 from psf_gym.envs.distance import make_distance_query
@@ -108,7 +109,7 @@ class FR3ReachEnv(gym.Env):
         self.observation_space = gym.spaces.Box(low, high, dtype=np.float32)
         self._obs_low, self._obs_high = low, high
         self._scene: gen.GeneratedScene | None = None
-        self._motion = obs.MotionTable.from_set(obs.ObstacleSet())
+        self._motion = osim.MotionTable.from_set(obs.ObstacleSet())
         self._renderer = self._viewer = None
         self._width, self._height = width, height
         self._obs_buf = np.zeros(ob.OBS_SIZE, dtype=np.float32)
@@ -200,9 +201,9 @@ class FR3ReachEnv(gym.Env):
             if not np.isfinite(t):
                 raise InvalidInputError(f"t must be a finite time [s], got {t}")
             data = self._probe
-            obs.write_motion(data, self.index, self.obstacles, float(t))
+            osim.write_motion(data, self.index, self.obstacles, float(t))
             mujoco.mj_kinematics(self.model, data)
-        return obs.geom_shapes(self.model, data, self.obstacle_geom_ids)
+        return osim.geom_shapes(self.model, data, self.obstacle_geom_ids)
 
     def set_joint_positions(self, q) -> None:
         """Place the FR3 at ``q`` (7,) [rad] at rest (for tests and scripted starts).
@@ -223,8 +224,8 @@ class FR3ReachEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         self._scene = self.generator.generate(self.np_random)
-        self._dist.set_obstacles(obs.active_obstacle_geoms(self.index, self._scene.obstacles))
-        self._motion = obs.MotionTable.from_set(self._scene.obstacles)
+        self._dist.set_obstacles(osim.active_obstacle_geoms(self.index, self._scene.obstacles))
+        self._motion = osim.MotionTable.from_set(self._scene.obstacles)
         self.model.site_pos[self.index.goal_site] = self._scene.goal
         mujoco.mj_resetData(self.model, self.data)
         self.data.qpos[self.index.qpos] = self.limits.q_home
@@ -286,7 +287,7 @@ class FR3ReachEnv(gym.Env):
 
     def _refresh(self) -> None:
         if self._scene is not None:
-            obs.write_motion(self.data, self.index, self._scene.obstacles, self.data.time)
+            osim.write_motion(self.data, self.index, self._scene.obstacles, self.data.time)
         (mujoco.mj_kinematics if self.control == "kinematic" else mujoco.mj_forward)(
             self.model, self.data)
 
@@ -326,9 +327,9 @@ class FR3ReachEnv(gym.Env):
         self._np_random = state["rng"]
         self._scene = state["scene"]
         if self._scene is not None:
-            obs.write_static(self.model, self.index, self._scene.obstacles)
-            self._dist.set_obstacles(obs.active_obstacle_geoms(self.index, self._scene.obstacles))
-            self._motion = obs.MotionTable.from_set(self._scene.obstacles)
+            osim.write_static(self.model, self.index, self._scene.obstacles)
+            self._dist.set_obstacles(osim.active_obstacle_geoms(self.index, self._scene.obstacles))
+            self._motion = osim.MotionTable.from_set(self._scene.obstacles)
             self.model.site_pos[self.index.goal_site] = self._scene.goal
             self.generator._set_probe(self.index.probe_goal, "sphere",
                                       (self.generator.config.goal_margin,), self._scene.goal)

@@ -17,7 +17,7 @@ import mujoco
 import numpy as np
 
 from psf_gym.envs.distance import DistanceQuery
-from psf_gym.envs.obstacles import MotionTable
+from psf_gym.envs.obstacle_sim import MotionTable
 from psf_gym.envs.scene import RobotLimits, SceneIndex
 
 _QS = slice(0, 7)  # FR3 joints come first in the scene: qpos and qvel share one slice

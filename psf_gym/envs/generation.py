@@ -42,6 +42,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
+from psf_gym.envs import obstacle_sim as osim
 from psf_gym.envs import obstacles as obs
 from psf_gym.envs import scene
 from psf_gym.envs.distance import geom_set_distance
@@ -240,8 +241,8 @@ class SceneGenerator:
                 when a slot's ``tries`` candidates all fail).
         """
         c, m, ix = self.config, self.model, self.index
-        obs.write_static(m, ix, obs.ObstacleSet())
-        obs.write_motion(self._home, ix, obs.ObstacleSet(), 0.0)
+        osim.write_static(m, ix, obs.ObstacleSet())
+        osim.write_motion(self._home, ix, obs.ObstacleSet(), 0.0)
         self._set_probe(ix.probe_goal, "sphere", (c.goal_margin,), (0.0, 0.0, -10.0))
         goal, q_goal = self._sample_goal(rng)
         self._set_probe(ix.probe_goal, "sphere", (c.goal_margin,), goal)
@@ -295,6 +296,6 @@ class SceneGenerator:
             if arm is None:
                 raise SceneGenerationError(f"no admissible arm motion in {2 * c.tries} samples")
         result = obs.ObstacleSet(tuple(static), tuple(moving), arm)
-        obs.write_static(m, ix, result)
+        osim.write_static(m, ix, result)
         self._set_probe(ix.probe_goal, "sphere", (c.goal_margin,), goal)
         return GeneratedScene(result, goal, q_goal)

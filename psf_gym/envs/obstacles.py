@@ -16,14 +16,13 @@ Aimed obstacles follow a :func:`strike_path`: a smooth back-and-forth along a li
 a joint-space direction) whose near extreme, reached at ``strike_time``, puts a target point on
 the FR3's surface inside the obstacle, then keeps oscillating through that region.
 All randomness comes from the ``numpy.random.Generator`` passed in (the env's ``np_random``).
+:mod:`.obstacle_sim` puts them into the MuJoCo scene.
 """
 
 from __future__ import annotations
 
 from typing import NamedTuple
 
-import mujoco
-import numba as nb
 import numpy as np
 
 from psf_gym.envs import scene
@@ -278,142 +277,3 @@ def sample_arm(rng: np.random.Generator, speed: float, hit: np.ndarray | None = 
     dq = dqs[k]
     side = _side_terms(rng, dq, 0.1 * v, lambda u: float(ARM_REACH @ np.abs(u)))
     return ArmMotion(mount, strike_path(centre, amp * dq, omega, t_hit, *side), t_hit)
-
-
-def write_static(model: mujoco.MjModel, index: scene.SceneIndex, obstacles: ObstacleSet) -> None:
-    """Write the static obstacles (and the arm mount) into the model's slots; hide the rest."""
-    boxes = [o for o in obstacles.static if o.kind == "box"]
-    spheres = [o for o in obstacles.static if o.kind == "sphere"]
-    if len(boxes) > len(index.boxes) or len(spheres) > len(index.spheres):
-        raise ValueError("more static obstacles than scene slots")
-    for slots, items in ((index.boxes, boxes), (index.spheres, spheres)):
-        for i, gid in enumerate(slots):
-            if i < len(items):
-                o = items[i]
-                scene.set_geom(model, int(gid), o.kind, o.size, o.center, o.rotation)
-            else:
-                scene.hide_geom(model, int(gid))
-    for i, gid in enumerate(index.moving):
-        r = obstacles.moving[i].radius if i < len(obstacles.moving) else 0.01
-        scene.set_geom(model, int(gid), "sphere", (r,), (0.0, 0.0, 0.0))
-    if index.arm_base >= 0:
-        mount = obstacles.arm.mount if obstacles.arm is not None else (0.0, 0.0, -20.0)
-        model.body_pos[index.arm_base] = mount
-
-
-def write_motion(data: mujoco.MjData, index: scene.SceneIndex, obstacles: ObstacleSet,
-                 t: float) -> None:
-    """Set the moving obstacles' poses (mocap, arm qpos/qvel) at time ``t`` [s]."""
-    for i, mid in enumerate(index.moving_mocap):
-        if i < len(obstacles.moving):
-            data.mocap_pos[mid] = obstacles.moving[i].path.at(t)
-        else:
-            data.mocap_pos[mid] = (0.0, 0.0, -12.0 - i)
-    if index.arm_qpos.size and obstacles.arm is not None:
-        data.qpos[index.arm_qpos] = obstacles.arm.joints.at(t)
-        data.qvel[index.arm_dof] = obstacles.arm.joints.rate(t)
-
-
-def active_obstacle_geoms(index: scene.SceneIndex, obstacles: ObstacleSet) -> np.ndarray:
-    """Geom ids of the table and every occupied slot."""
-    n_box = sum(o.kind == "box" for o in obstacles.static)
-    n_sph = len(obstacles.static) - n_box
-    parts = [np.array([index.table]), index.boxes[:n_box], index.spheres[:n_sph],
-             index.moving[: len(obstacles.moving)]]
-    if obstacles.arm is not None:
-        parts.append(index.arm_geoms)
-    return np.concatenate(parts).astype(np.int64)
-
-
-class MotionTable(NamedTuple):
-    """All moving obstacles' paths stacked for vectorized evaluation.
-
-    Columns: ``3 * n_moving`` mocap coordinates then the arm's 3 joint angles (if any); each
-    column ``c`` is ``offset[c] + sum_k amp[k, c] * sin(omega[k, c] * t + phase[k, c])``.
-    """
-
-    offset: np.ndarray  # (D,)
-    amp: np.ndarray  # (K, D)
-    omega: np.ndarray  # (K, D)
-    phase: np.ndarray  # (K, D)
-    n_moving: int
-
-    @classmethod
-    def from_set(cls, obstacles: ObstacleSet) -> MotionTable:
-        """Stack the paths of ``obstacles`` (moving spheres first, then the arm)."""
-        paths = [s.path for s in obstacles.moving]
-        if obstacles.arm is not None:
-            paths.append(obstacles.arm.joints)
-        if not paths:
-            z = np.zeros((1, 0))
-            return cls(np.zeros(0), z, z, z, 0)
-        k_max = max(p.omegas.size for p in paths)
-        cols = []
-        for p in paths:
-            k, d = p.amplitudes.shape
-            amp, om, ph = (np.zeros((k_max, d)) for _ in range(3))
-            amp[:k], om[:k], ph[:k] = p.amplitudes, p.omegas[:, None], p.phases
-            cols.append((p.offset, amp, om, ph))
-        return cls(*(np.concatenate(c, axis=-1) for c in zip(*cols, strict=True)),
-                   len(obstacles.moving))
-
-    def evaluate(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Values and rates at ``times`` (S,) [s], each (S, D)."""
-        return _evaluate(np.asarray(times, dtype=np.float64), self.offset, self.amp,
-                         self.omega, self.phase)
-
-    def apply(self, data: mujoco.MjData, index: scene.SceneIndex, pos: np.ndarray,
-              rate: np.ndarray) -> None:
-        """Write one row of :meth:`evaluate` into ``data`` (mocap poses, arm qpos/qvel)."""
-        n = self.n_moving
-        if n:  # the movers are the scene's only mocap bodies, ids 0..n-1
-            data.mocap_pos[:n] = pos[: 3 * n].reshape(n, 3)
-        k = pos.size - 3 * n
-        if k:  # arm joints are consecutive in qpos and qvel
-            a, b = index.arm_qpos[0], index.arm_dof[0]
-            data.qpos[a:a + k] = pos[3 * n:]
-            data.qvel[b:b + k] = rate[3 * n:]
-
-
-@nb.njit(cache=True, fastmath=False)
-def _evaluate(times, offset, amp, omega, phase):
-    n_k, n_d = amp.shape
-    pos = np.empty((times.shape[0], n_d))
-    rate = np.empty((times.shape[0], n_d))
-    for s in range(times.shape[0]):
-        for c in range(n_d):
-            p, r = offset[c], 0.0
-            for k in range(n_k):
-                arg = omega[k, c] * times[s] + phase[k, c]
-                p += amp[k, c] * np.sin(arg)
-                r += amp[k, c] * omega[k, c] * np.cos(arg)
-            pos[s, c], rate[s, c] = p, r
-    return pos, rate
-
-
-def geom_shapes(model: mujoco.MjModel, data: mujoco.MjData, geoms) -> list:
-    """:mod:`psf_gym.geometry` shapes of box, sphere, capsule and mesh geoms at ``data``'s pose.
-
-    A mesh geom becomes a :class:`~psf_gym.geometry.ConvexMesh` containing its vertices' hull
-    (what MuJoCo collides) within 5 mm, with ~10x fewer faces
-    (:func:`.hull_distance.enclosing_polytope`), posed in the world frame.
-    """
-    from psf_gym import geometry as g
-    from psf_gym.envs.hull_distance import mesh_shape
-
-    shapes = []
-    for gid in np.asarray(geoms).tolist():
-        c, rot = data.geom_xpos[gid].copy(), data.geom_xmat[gid].reshape(3, 3).copy()
-        size, kind = model.geom_size[gid], model.geom_type[gid]
-        if kind == mujoco.mjtGeom.mjGEOM_BOX:
-            shapes.append(g.Box(c, size.copy(), rot))
-        elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
-            shapes.append(g.Sphere(c, float(size[0])))
-        elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
-            axis = rot[:, 2] * size[1]
-            shapes.append(g.Capsule(c - axis, c + axis, float(size[0])))
-        elif kind == mujoco.mjtGeom.mjGEOM_MESH:
-            shapes.append(mesh_shape(model, data, gid))
-        else:
-            raise TypeError(f"geom {gid} has a type without an analytic shape: {kind}")
-    return shapes

@@ -27,7 +27,7 @@ import mujoco
 from gymnasium.utils.env_checker import check_env
 
 import psf_gym.envs
-from psf_gym.envs import obstacles as obs
+from psf_gym.envs import obstacle_sim as osim
 from psf_gym.envs.fr3_reach import FR3ReachDynamicEnv
 from psf_gym.envs.hull_distance import (
     HullDistanceQuery,
@@ -216,7 +216,7 @@ def test_true_distance_uses_certified_gjk_for_mesh_pairs(env):
     data = env.data
     for t in (0.0, 1.0, 2.5):
         env._probe.qpos[:] = data.qpos
-        obs.write_motion(env._probe, env.index, env.obstacles, t)
+        osim.write_motion(env._probe, env.index, env.obstacles, t)
         mujoco.mj_kinematics(env.model, env._probe)
         pair = dist.pairwise(env._probe)
         assert dist.min_distance(env._probe) == pytest.approx(pair.min(), abs=1e-9)

@@ -1,9 +1,9 @@
 """Multi-constraint CBF-QP safety filter over joint velocities (seed paper, section III.D).
 
-Constraint sources (:mod:`.constraints`, :mod:`.clf`) fill one QP (:mod:`.qp`) that a
-backend (:mod:`.solvers`: DAQP, OSQP) solves; :class:`SafetyFilter` runs the whole step and
-returns a :class:`FilterResult`. :mod:`.margin` derives the sampled-data margin that keeps
-h ≥ 0 over the whole control period, not only at its ends.
+Constraint sources (:mod:`.constraints`, :mod:`.limits`, :mod:`.clf`) fill one QP
+(:mod:`.qp`) that a backend (:mod:`.solvers`: DAQP, OSQP) solves; :class:`SafetyFilter` runs
+the whole step and returns a :class:`FilterResult`. :mod:`.margin` derives the sampled-data
+margin that keeps h ≥ 0 over the whole control period, not only at its ends.
 """
 
 from psf_gym.filter.base import (
@@ -15,13 +15,8 @@ from psf_gym.filter.base import (
     VariableLayout,
 )
 from psf_gym.filter.clf import EndEffectorCLF
-from psf_gym.filter.constraints import (
-    JointPositionLimit,
-    NominalSpeedBox,
-    SampleCBF,
-    SpeedScale,
-    VelocityLimit,
-)
+from psf_gym.filter.constraints import SampleCBF
+from psf_gym.filter.limits import JointPositionLimit, NominalSpeedBox, SpeedScale, VelocityLimit
 from psf_gym.filter.margin import (
     curvature_at,
     interval_lower_bound,

@@ -32,7 +32,8 @@ from psf_gym.field_bounds import _box_bounds
 from psf_gym.filter.arena import view1, view2, view3
 from psf_gym.filter.base import INF, intersect_box
 from psf_gym.filter.certify import _certify, exact_violation, violation_lower_bound
-from psf_gym.filter.constraints import _cbf_rows, _joint_box, _speed_box, _speed_rows
+from psf_gym.filter.constraints import _cbf_rows
+from psf_gym.filter.limits import _joint_box, _speed_box, _speed_rows
 from psf_gym.filter.margin import reach_all
 from psf_gym.filter.qp import _lift, _report
 from psf_gym.robot.kinematics import point_kinematics_into

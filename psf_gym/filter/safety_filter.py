@@ -46,16 +46,11 @@ import numpy as np
 from psf_gym.errors import InvalidInputError
 from psf_gym.filter.base import FilterContext, VariableLayout
 from psf_gym.filter.clf import EndEffectorCLF
-from psf_gym.filter.constraints import (
-    JointPositionLimit,
-    NominalSpeedBox,
-    SampleCBF,
-    SpeedScale,
-    VelocityLimit,
-)
+from psf_gym.filter.constraints import SampleCBF
 from psf_gym.filter.escape import VERIFY_TOL, escape
 from psf_gym.filter.fused import NOMINAL, NONFINITE, SOLVE, _prepare, outputs
 from psf_gym.filter.fused_step import FusedStep
+from psf_gym.filter.limits import JointPositionLimit, NominalSpeedBox, SpeedScale, VelocityLimit
 from psf_gym.filter.local_bounds import (
     dhdt_lipschitz,
     global_bounds,

@@ -4,8 +4,9 @@ Static scene: raw env vs PSF-filtered env steps per second (same process, same s
 same adversarial nominal actions), and their ratio. Dynamic scene: the whole per-step
 pipeline (occupancy + buffer + warm Poisson update + interior grading and ∂h/∂t + QP)
 broken down by stage, at the 100³ grid with ε = 0.1 for several warm tolerances (same run,
-ratio against the default 1e-4; with the largest error of the warm h against a tight solve
-of the same free set, relative to max h), at 50³, and at ε = 0.05. Medians over the steps
+ratio against 1e-4, the wrapper's default before session 6; with the largest error of the
+warm h against a tight solve of the same free set, relative to max h), and at 50³ and at
+ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3). Medians over the steps
 of a rollout. Then the field stage alone at 100³ (interior grading + ∂h/∂t, what runs
 around the solve) against the previous implementation (raster-sweep layers into fresh
 arrays, a copying ``update``).
@@ -28,6 +29,7 @@ from psf_gym.field import SafetyFunction
 from psf_gym.interior import INTERIOR_LAYERS, _fill, _first_free_mean, extend_interior
 from psf_gym.poisson import solve
 from psf_gym.wrappers import PSFSafetyWrapper
+from psf_gym.wrappers.psf_safety import WARM_TOL
 
 CLUTTER, DYNAMIC = ENV_IDS[0], ENV_IDS[1]
 WARM_TOLS = (1e-4, 3e-3, 1e-2)
@@ -66,7 +68,7 @@ def static_throughput(steps: int, repeats: int) -> dict:
             "ratio": filt_sps / raw_sps}
 
 
-def dynamic_pipeline(resolution: float, eps: float, steps: int, warm_tol: float = 1e-4,
+def dynamic_pipeline(resolution: float, eps: float, steps: int, warm_tol: float = WARM_TOL,
                      error_checks: int = 0) -> dict:
     """Median per-stage times [ms] of the filtered dynamic scene, cycles per step, and (with
     ``error_checks`` > 0) the largest error of the warm h against a tight solve."""
@@ -200,8 +202,8 @@ def main(quick: bool = False, steps: int | None = None) -> dict:
         d = figures[f"dynamic_100_eps0.1_tol{tol:g}"]
         print(f"same run: step at warm_tol 1e-4 / warm_tol {tol:g} = "
               f"{d['ratio_default_vs_this']:.2f}x")
-    # The name earlier reports used for the default-tolerance row.
-    figures["dynamic_100_eps0.1"] = figures[f"dynamic_100_eps0.1_tol{WARM_TOLS[0]:g}"]
+    # The default-tolerance row under the name earlier reports used.
+    figures["dynamic_100_eps0.1"] = figures[f"dynamic_100_eps0.1_tol{WARM_TOL:g}"]
     f = figures["field_stage_100"]
     print(f"field stage at 100³ (interior + dh/dt): ours {f['ours']:.2f} ms, previous "
           f"{f['previous']:.2f} ms, ratio {f['ratio_previous_vs_ours']:.2f}x")

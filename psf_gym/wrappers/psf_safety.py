@@ -31,6 +31,12 @@ OCCUPANCY_SOURCES = ("geometry", "depth")
 INVALID_ACTION_POLICIES = ("raise", "brake")
 #: Default ``level`` h₀ of the filter in scenes with moving obstacles (see ``filter_kwargs``).
 MOVING_LEVEL = 0.015
+#: Default warm Poisson tolerance among moving obstacles. 3e-3 takes 2 warm cycles per step
+#: instead of 1e-4's 3 (the step 1.24x faster at 100³, h within 7e-5 of max h of a tight
+#: solve); 48 paired 300-step episodes of the moving-scene suite at the 2 cm default
+#: (``benchmarks/safety_suite.py --warm-tol``) gave the same collisions (none), fallback
+#: steps (2509 against 2510) and smallest true distance (to 0.1 mm) at both tolerances.
+WARM_TOL = 3e-3
 
 
 def _status_name(status: Any) -> str:
@@ -69,8 +75,9 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
             (|∇h| → 0) and no velocity can outrun an approaching obstacle with a certified
             sampled-data margin; at h₀ an escape still exists.
         warm_tol: Relative residual of the per-step warm Poisson update in scenes with
-            moving obstacles (see :class:`~psf_gym.pipeline.PSFPipeline`: no certificate
-            depends on it; looser is faster and changes the field slightly).
+            moving obstacles, default :data:`WARM_TOL` (see
+            :class:`~psf_gym.pipeline.PSFPipeline`: no certificate depends on it; looser is
+            faster and changes the field slightly).
     """
 
     def __init__(
@@ -89,7 +96,7 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         poisson_method: str = "multigrid",
         exclude_links: tuple[str, ...] | None = None,
         filter_kwargs: dict | None = None,
-        warm_tol: float = 1e-4,
+        warm_tol: float = WARM_TOL,
     ) -> None:
         gym.utils.RecordConstructorArgs.__init__(
             self, eps=eps, resolution=resolution, alpha=alpha, solver=solver,

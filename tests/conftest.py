@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import warnings
+
 import pytest
 
 
@@ -23,3 +26,24 @@ def record_calls(monkeypatch):
         return seen
 
     return install
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_sessionstart(session):
+    # Under xdist, compile the numba kernels once, in two processes, before the workers
+    # start (xdist starts them in its own, trylast, sessionstart): otherwise both workers
+    # compile the same kernels on a fresh checkout, minutes each. Warm caches: a few seconds.
+    config = session.config
+    if not config.pluginmanager.hasplugin("dsession") or os.environ.get("PSF_GYM_NO_WARMUP"):
+        return
+    from psf_gym.warmup import warm_up
+
+    try:
+        times = warm_up()
+    except RuntimeError as err:  # the workers then compile what they need themselves
+        warnings.warn(f"numba warm-up failed: {err}", stacklevel=1)
+        return
+    reporter = config.pluginmanager.get_plugin("terminalreporter")
+    if reporter is not None:
+        reporter.write_line("numba warm-up: " + ", ".join(f"{k} {v:.0f} s"
+                                                          for k, v in times.items()))

@@ -1,0 +1,136 @@
+"""Compile psf-gym's numba kernels ahead of first use, into numba's on-disk cache.
+
+Every kernel is ``cache=True``, so it is compiled once per installation (into ``__pycache__``
+next to its source) and loaded by every later process. On a fresh install that first
+compilation takes minutes of one core: the first PSF solve, filter call or environment step
+of a session stalls for it. ``python -m psf_gym.warmup`` does it up front, in two processes
+that split the work between them:
+
+* ``poisson``: cold and warm multigrid solves (serial and parallel kernels, the windowed and
+  the global warm update, constant and array forcing) and red-black SOR;
+* ``envs``: a few filtered steps of every environment in both control modes (robot
+  kinematics, surface sampling, rasterization and buffering, the field and its bounds, the
+  interior grading, the fused filter front, true distances), with the Poisson solve replaced
+  by a stand-in so that this process does not compile the solver's kernels a second time.
+
+The test suite runs it before its xdist workers start (``tests/conftest.py``), so that the two
+workers do not both compile the same kernels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+
+import numpy as np
+
+PARTS = ("poisson", "envs")
+
+
+def warm_poisson() -> None:
+    """Solve small PSF problems the ways the package does (cold, warm, SOR, array forcing)."""
+    from psf_gym import poisson
+
+    rng = np.random.default_rng(0)
+    for n in (20, 40):  # 40^3 is above the parallel-kernel threshold (32^3 cells)
+        free = rng.random((n, n, n)) > 0.1
+        free[[0, -1]] = free[:, [0, -1]] = free[:, :, [0, -1]] = False
+        spacing = 2.0 / n
+        ref = poisson.solve(free, spacing)
+        moved = free.copy()
+        moved[n // 2, n // 2, 1:n // 2] = False
+        for tol in (1e-4, 3e-3):
+            poisson.solve(free, spacing, initial=ref.h)  # the cached mask is the previous one
+            poisson.solve(moved, spacing, initial=ref.h, tol=tol)
+        poisson.solve(free, spacing, forcing=np.full(free.shape, -1.0))
+        poisson.solve(free, spacing, method="sor", tol=1e-3)
+
+
+def _stand_in_solve(free, spacing, forcing=-1.0, initial=None, tol=1e-6, method="multigrid",
+                    **_):
+    from psf_gym.poisson.result import PoissonResult
+
+    h = np.where(free, 0.05, 0.0)
+    return PoissonResult(h, 0.0, 0, method, True, 0.0)
+
+
+def warm_envs(steps: int = 3) -> None:
+    """A few filtered steps of every environment, both control modes, with a stand-in solve."""
+    import psf_gym.pipeline as pipeline
+    from psf_gym.envs import ENV_IDS
+    from psf_gym.safety_suite import run_episode
+
+    pipeline.solve = _stand_in_solve  # (this process only: the "poisson" part compiles it)
+    for env_id in ENV_IDS:
+        for control in ("kinematic", "dynamic"):
+            run_episode(env_id, "adversarial:ee_into_obstacle", filter_on=True, seed=0,
+                        control=control, max_steps=steps)
+        run_episode(env_id, "adversarial:random", filter_on=True, seed=0, max_steps=steps,
+                    wrapper_kwargs={"occupancy": "depth"})
+
+
+_WARMERS = {"poisson": warm_poisson, "envs": warm_envs}
+
+
+def warm_up(parts: Sequence[str] = PARTS, parallel: bool = True) -> dict[str, float]:
+    """Run the given parts, each in its own process (side by side when ``parallel``).
+
+    Returns:
+        Wall time of each part [s].
+
+    Raises:
+        ValueError: If a part is unknown.
+        RuntimeError: If a part's process failed (its output is in the message).
+    """
+    unknown = [p for p in parts if p not in _WARMERS]
+    if unknown:
+        raise ValueError(f"unknown warm-up part(s) {unknown}; valid: {list(PARTS)}")
+    start = time.perf_counter()
+    times: dict[str, float] = {}
+    running: dict[str, subprocess.Popen] = {}
+    failures = []
+    pending = list(parts)
+    while pending or running:
+        if pending and (parallel or not running):
+            part = pending.pop(0)
+            running[part] = subprocess.Popen(
+                [sys.executable, "-m", "psf_gym.warmup", "--part", part, "--in-process"],
+                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+            continue
+        for part, proc in list(running.items()):
+            if proc.poll() is not None:
+                out = proc.stdout.read() if proc.stdout else ""
+                proc.wait()
+                times[part] = time.perf_counter() - start
+                del running[part]
+                if proc.returncode:
+                    failures.append(f"warm-up part {part!r} failed (exit {proc.returncode}):"
+                                    f"\n{out}")
+        time.sleep(0.05)
+    if failures:
+        raise RuntimeError("\n".join(failures))
+    return times
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--part", action="append", choices=PARTS,
+                    help="part to run (repeatable; default: all, side by side)")
+    ap.add_argument("--serial", action="store_true", help="one part after the other")
+    ap.add_argument("--in-process", action="store_true", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    parts = args.part or list(PARTS)
+    if args.in_process:
+        for part in parts:
+            _WARMERS[part]()
+        return 0
+    for part, seconds in warm_up(parts, parallel=not args.serial).items():
+        print(f"{part}: compiled (or loaded) in {seconds:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

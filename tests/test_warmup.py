@@ -1,0 +1,38 @@
+"""The numba warm-up: its parts run in their own processes, failures are reported."""
+
+from __future__ import annotations
+
+import shutil
+import sys
+
+import pytest
+
+from psf_gym import warmup
+
+
+def test_parts_run_in_processes_and_report_their_times():
+    times = warmup.warm_up(["poisson"])
+    assert list(times) == ["poisson"] and times["poisson"] > 0.0
+
+
+def test_unknown_part_lists_the_valid_ones():
+    with pytest.raises(ValueError, match=r"valid: \['poisson', 'envs'\]"):
+        warmup.warm_up(["gpu"])
+
+
+def test_a_failing_part_raises_naming_it(monkeypatch):
+    false = shutil.which("false")
+    if false is None:
+        pytest.skip("no `false` executable")
+    monkeypatch.setattr(sys, "executable", false)  # the part's process exits 1
+    with pytest.raises(RuntimeError, match=r"warm-up part 'poisson' failed \(exit 1\)"):
+        warmup.warm_up(["poisson"], parallel=False)
+
+
+def test_stand_in_solve_keeps_the_solver_contract():
+    import numpy as np
+
+    free = np.zeros((4, 4, 4), dtype=bool)
+    free[1:3, 1:3, 1:3] = True
+    out = warmup._stand_in_solve(free, 0.1)
+    assert out.converged and np.all(out.h[~free] == 0.0) and np.all(out.h[free] > 0.0)

@@ -5,8 +5,9 @@ same adversarial nominal actions), and their ratio. Dynamic scene: the whole per
 pipeline (occupancy + buffer + warm Poisson update + interior grading and ∂h/∂t + QP)
 broken down by stage, at the 100³ grid with ε = 0.1 for several warm tolerances (same run,
 ratio against 1e-4, the wrapper's default before session 6; with the largest error of the
-warm h against a tight solve of the same free set, relative to max h), and at 50³ and at
-ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3). Medians over the steps
+warm h against a tight solve of the same free set, relative to max h), without the warm
+start's shell relaxation (``multigrid.SHELL = False``, the session-5 warm start), and at 50³
+and at ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3). Medians over the steps
 of a rollout. Then the field stage alone at 100³ (interior grading + ∂h/∂t, what runs
 around the solve) against the previous implementation (raster-sweep layers into fresh
 arrays, a copying ``update``).
@@ -27,7 +28,7 @@ import psf_gym.envs  # noqa: F401
 from psf_gym.envs import ENV_IDS
 from psf_gym.field import SafetyFunction
 from psf_gym.interior import INTERIOR_LAYERS, _fill, _first_free_mean, extend_interior
-from psf_gym.poisson import solve
+from psf_gym.poisson import multigrid, solve
 from psf_gym.wrappers import PSFSafetyWrapper
 from psf_gym.wrappers.psf_safety import WARM_TOL
 
@@ -179,6 +180,12 @@ def main(quick: bool = False, steps: int | None = None) -> dict:
     n_dyn = max(30, steps // 4)
     for tol in WARM_TOLS:
         figures[f"dynamic_100_eps0.1_tol{tol:g}"] = dynamic_pipeline(0.02, 0.1, n_dyn, tol, 3)
+    # Baseline of the warm start's shell relaxation (psf_gym.poisson._shell), same run.
+    multigrid.SHELL = False
+    try:
+        figures["dynamic_100_eps0.1_noshell"] = dynamic_pipeline(0.02, 0.1, n_dyn, WARM_TOL, 3)
+    finally:
+        multigrid.SHELL = True
     for name, res, eps in (("dynamic_50_eps0.1", 0.04, 0.1), ("dynamic_100_eps0.05", 0.02, 0.05)):
         figures[name] = dynamic_pipeline(res, eps, n_dyn)
     base = figures[f"dynamic_100_eps0.1_tol{WARM_TOLS[0]:g}"]["total"]
@@ -202,6 +209,11 @@ def main(quick: bool = False, steps: int | None = None) -> dict:
         d = figures[f"dynamic_100_eps0.1_tol{tol:g}"]
         print(f"same run: step at warm_tol 1e-4 / warm_tol {tol:g} = "
               f"{d['ratio_default_vs_this']:.2f}x")
+    d = figures["dynamic_100_eps0.1_noshell"]
+    d["ratio_noshell_vs_default"] = d["total"] / figures[f"dynamic_100_eps0.1_tol{WARM_TOL:g}"][
+        "total"]
+    print(f"same run: step without / with the warm start's shell relaxation = "
+          f"{d['ratio_noshell_vs_default']:.2f}x (warm_tol {WARM_TOL:g})")
     # The default-tolerance row under the name earlier reports used.
     figures["dynamic_100_eps0.1"] = figures[f"dynamic_100_eps0.1_tol{WARM_TOL:g}"]
     f = figures["field_stage_100"]

@@ -30,6 +30,7 @@ from psf_gym.poisson import hierarchy as hierarchy_mod
 from psf_gym.poisson import mixed
 from psf_gym.poisson._composite import diff_mask_par
 from psf_gym.poisson._problem import Problem, bad_initial_error
+from psf_gym.poisson._shell import Shell
 from psf_gym.poisson._split_io import gather_changed, load_counting
 from psf_gym.poisson._threads import refresh as refresh_threads
 from psf_gym.poisson._warm import find_changed
@@ -70,6 +71,9 @@ sweeps."""
 PATCH_MAX_CHANGED = 0.002
 """A warm start whose mask differs from the cached one in at most this fraction of the cells
 patches the hierarchy around them (:mod:`._patch`) instead of rebuilding it."""
+SHELL = True
+"""Warm starts (constant forcing, split finest level) over-relax a shell around the changed
+cells before the cycles (:mod:`._shell`) instead of one Gauss-Seidel pass next to them."""
 COARSEST_SWEEPS = 24
 """Box-optimal SOR sweeps on a coarsest level of <= 64 cells (error reduction > 1e-6)."""
 
@@ -140,7 +144,7 @@ def _full_multigrid(levels: list, b0, bc: float, const: bool, omega: float) -> f
 
 
 def _relax_changed(prob: Problem, nat: Level, fine, b0, bc: float, const: bool,
-                   counts: np.ndarray | None = None) -> None:
+                   counts: np.ndarray | None = None, hier: Hierarchy | None = None) -> None:
     # Only worth it for a few changed cells: a generic initial (say zeros) changes them all.
     # ``counts``: per-plane change counts from the split load (then no serial full scan).
     cap = max(64, int(np.prod(prob.shape)) // 50)
@@ -151,8 +155,17 @@ def _relax_changed(prob: Problem, nat: Level, fine, b0, bc: float, const: bool,
         count = int(counts.sum())
         if 0 < count <= cap:
             gather_changed(prob.initial, fine.m, counts, idx)
-    if 0 < count <= cap:
-        fine.relax_around(b0, bc, const, idx, count)
+    if not 0 < count <= cap:
+        return
+    if SHELL and const and hier is not None and isinstance(fine, SplitFine):
+        # Over-relax a shell around the change first (:mod:`._shell`): the first cycle then
+        # removes much more of the warm start's residual.
+        shell = getattr(hier, "_shell", None)
+        if shell is None or shell.mark.shape != tuple(n + 2 for n in prob.shape):
+            shell = hier._shell = Shell(prob.shape)
+        if shell.relax(fine.x, fine.m, bc, fine.s2, idx, count):
+            return
+    fine.relax_around(b0, bc, const, idx, count)
 
 
 def _patch_mask(prob: Problem, hier: Hierarchy) -> None:
@@ -241,7 +254,7 @@ def solve_multigrid(
             raise bad_initial_error(bad)
         # Also after a failed windowed update: ``initial`` may come from another mask than the
         # cached one, and its zero pattern shows where.
-        _relax_changed(prob, nat, fine, b0, bc, const, counts)
+        _relax_changed(prob, nat, fine, b0, bc, const, counts, hier)
     if prob.fnorm == 0.0:
         # f = 0 on the free set: the unique solution is h = 0.
         h.fill(0.0)

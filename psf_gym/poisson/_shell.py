@@ -1,0 +1,186 @@
+"""Over-relaxation of a warm start in a shell around the cells whose state changed.
+
+After obstacles move, the warm start's residual is a sharp layer on the changed cells. The
+first multigrid cycle removes it poorly: restricting a sharp layer to the coarse grids gives
+a poor correction, so that cycle reduces the residual by only ~0.09 against ~0.045 for the
+later ones. :data:`PASSES` red-black SOR passes (ω = :data:`OMEGA`) over the free cells within
+:data:`RADIUS` cells (city-block) of a changed cell spread and flatten that layer first. In
+the moving-obstacle scene at 100³ (a few hundred changed cells per step) one cycle then
+reaches the wrapper's 3e-3 in every step, where two were needed (benchmark scene, one
+obstacle moved 1 cm: 1.16e-2 -> 2.9e-3 after one cycle, 5.5e-4 -> 1.2e-4 after two).
+
+The shell is found by a breadth-first dilation of the changed cells (each cell visited once,
+through blocked cells too) into a reusable mark array; the passes cost ``PASSES`` x the shell's
+free cells, so a large change (many obstacles moved, where the shell grows to a good part of
+the grid and a cycle is saved less often) skips them: above :data:`MAX_WORK` cell updates per
+grid cell the solver keeps the plain 3x3x3 Gauss-Seidel pass of ``relax_around``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from psf_gym.poisson._split_io import _pos
+
+RADIUS = 6
+"""Shell half-width around the changed cells [cells, city-block]."""
+PASSES = 10
+"""Red-black SOR passes over the shell."""
+OMEGA = 1.4
+"""Over-relaxation of the passes (measured: ω 1.0 with 6 passes over 4 cells, 1.4 with 16 over
+8 cells; both keep the iterate smooth at the shell's edge)."""
+MAX_WORK = 0.5
+"""Largest ``PASSES x shell cells`` per grid cell for which the passes run."""
+
+
+@njit(cache=True, fastmath=False)
+def dilate(idx, count, mark, radius, out):
+    """Cells within city-block distance ``radius`` of ``idx[:count]``, breadth first.
+
+    Args:
+        idx: (cap, 3) int64 padded natural indices of the changed cells.
+        count: Number of them.
+        mark: Padded uint8 array, 0 on entry; the listed cells are left marked 1 (clear them
+            with :func:`unmark`).
+        radius: Dilation [cells].
+        out: (cap_out, 3) int64 output.
+
+    Returns:
+        Number of cells listed, or -1 when they do not fit in ``out`` (the marks of those
+        listed are still set).
+    """
+    n0, n1, n2 = mark.shape[0] - 2, mark.shape[1] - 2, mark.shape[2] - 2
+    cap = out.shape[0]
+    n = 0
+    for c in range(count):
+        i, j, k = idx[c, 0], idx[c, 1], idx[c, 2]
+        if mark[i, j, k] == 0:
+            if n == cap:
+                return -1
+            mark[i, j, k] = 1
+            out[n, 0], out[n, 1], out[n, 2] = i, j, k
+            n += 1
+    start = 0
+    for _ in range(radius):
+        end = n
+        for c in range(start, end):
+            i, j, k = out[c, 0], out[c, 1], out[c, 2]
+            for d in range(6):
+                a, b, e = i, j, k
+                if d == 0:
+                    a -= 1
+                elif d == 1:
+                    a += 1
+                elif d == 2:
+                    b -= 1
+                elif d == 3:
+                    b += 1
+                elif d == 4:
+                    e -= 1
+                else:
+                    e += 1
+                if a < 1 or a > n0 or b < 1 or b > n1 or e < 1 or e > n2 or mark[a, b, e]:
+                    continue
+                if n == cap:
+                    return -1
+                mark[a, b, e] = 1
+                out[n, 0], out[n, 1], out[n, 2] = a, b, e
+                n += 1
+        start = end
+    return n
+
+
+@njit(cache=True, fastmath=False)
+def unmark(mark, cells, n):
+    """Reset the marks of ``cells[:n]`` to 0."""
+    for c in range(n):
+        mark[cells[c, 0], cells[c, 1], cells[c, 2]] = 0
+
+
+@njit(cache=True, fastmath=False)
+def flat_cells(cells, n, m, lin, kn):
+    """Flat split-layout indices of the free cells of ``cells[:n]``, red (even i + j + k)
+    first.
+
+    Args:
+        cells: (cap, 3) padded natural indices.
+        n: Number of cells.
+        m: Split uint8 mask (see ``_split``).
+        lin: (cap,) int64 output: each free cell's index into ``x.ravel()``.
+        kn: (cap, 2) int64 output: the indices of its two k neighbours (the other half).
+
+    Returns:
+        (number of red cells, number of free cells).
+    """
+    d1, d2, d3 = m.shape[1], m.shape[2], m.shape[3]
+    count = 0
+    for color in range(2):
+        if color == 1:
+            red = count
+        for c in range(n):
+            i, j, kp = cells[c, 0], cells[c, 1], cells[c, 2]
+            if (i + j + kp) & 1 != color:
+                continue
+            par, q = _pos(kp)
+            if not m[par, i, j, q]:
+                continue
+            pl, ql = _pos(kp - 1)
+            pr, qr = _pos(kp + 1)
+            lin[count] = ((par * d1 + i) * d2 + j) * d3 + q
+            kn[count, 0] = ((pl * d1 + i) * d2 + j) * d3 + ql
+            kn[count, 1] = ((pr * d1 + i) * d2 + j) * d3 + qr
+            count += 1
+    return red, count
+
+
+@njit(cache=True, fastmath=False)
+def sor_passes(x, lin, kn, red, count, si, sj, srhs, omega, passes):
+    """``passes`` red-black SOR passes over the cells listed by :func:`flat_cells`.
+
+    Args:
+        x: Split iterate, raveled (C order).
+        lin, kn, red, count: Output of :func:`flat_cells`.
+        si, sj: Flat strides of the i and j axes.
+        srhs: ``spacing^2 · f`` (constant right-hand side).
+        omega: Over-relaxation factor.
+        passes: Number of passes (red cells, then black, each).
+
+    Cells outside the list are fixed data.
+    """
+    for _ in range(passes):
+        for lo, hi in ((0, red), (red, count)):
+            for c in range(lo, hi):
+                p = lin[c]
+                g = (x[p - si] + x[p + si] + x[p - sj] + x[p + sj] + x[kn[c, 0]] + x[kn[c, 1]]
+                     - srhs) / 6.0
+                v = x[p]
+                x[p] = v + omega * (g - v)
+
+
+class Shell:
+    """Reusable buffers of the shell relaxation for one grid shape."""
+
+    def __init__(self, shape: tuple[int, int, int]):
+        self.mark = np.zeros(tuple(n + 2 for n in shape), dtype=np.uint8)
+        size = int(np.prod(shape))
+        cap = max(64, int(MAX_WORK * size / PASSES) + 1)
+        self.cells = np.empty((cap, 3), dtype=np.int64)
+        self.lin = np.empty(cap, dtype=np.int64)
+        self.kn = np.empty((cap, 2), dtype=np.int64)
+
+    def relax(self, x: np.ndarray, m: np.ndarray, bc: float, s2: float, idx: np.ndarray,
+              count: int) -> bool:
+        """Relax the shell around ``idx[:count]`` in the split iterate ``x``.
+
+        Returns:
+            False when the shell is too large for :data:`MAX_WORK` (nothing changed).
+        """
+        n = int(dilate(idx, count, self.mark, RADIUS, self.cells))
+        unmark(self.mark, self.cells, n if n >= 0 else len(self.cells))
+        if n < 0:
+            return False
+        red, free = flat_cells(self.cells, n, m, self.lin, self.kn)
+        si, sj = x.shape[2] * x.shape[3], x.shape[3]
+        sor_passes(x.reshape(-1), self.lin, self.kn, red, free, si, sj, s2 * bc, OMEGA, PASSES)
+        return True

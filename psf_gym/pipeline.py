@@ -100,9 +100,9 @@ class PSFPipeline:
         tol: Relative residual of a cold solve, in (0, 1).
         warm_tol: Relative residual of a warm update, in (0, 1). No certificate depends on
             it (see the module docstring); it sets how closely the per-step field tracks the
-            exact solve. The default 1e-4 costs 3 warm cycles per step in the dynamic scene,
-            3e-3 (the windowed local update's threshold; ``PSFSafetyWrapper``'s default) 2,
-            and 1e-2 also 2 (``benchmarks/bench_wrapper.py``).
+            exact solve. In the dynamic scene at 100³ the default 1e-4 costs 2 warm cycles
+            per step, 3e-3 (the windowed local update's threshold; ``PSFSafetyWrapper``'s
+            default) and 1e-2 one (``benchmarks/bench_wrapper.py``).
         forcing: Poisson forcing f < 0.
         interior_layers: Occupied cell layers given negative values (see
             :mod:`psf_gym.interior`) so that ∇h inside the buffer points back to free space;

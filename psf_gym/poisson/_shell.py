@@ -6,8 +6,10 @@ a poor correction, so that cycle reduces the residual by only ~0.09 against ~0.0
 later ones. :data:`PASSES` red-black SOR passes (ω = :data:`OMEGA`) over the free cells within
 :data:`RADIUS` cells (city-block) of a changed cell spread and flatten that layer first. In
 the moving-obstacle scene at 100³ (a few hundred changed cells per step) one cycle then
-reaches the wrapper's 3e-3 in every step, where two were needed (benchmark scene, one
-obstacle moved 1 cm: 1.16e-2 -> 2.9e-3 after one cycle, 5.5e-4 -> 1.2e-4 after two).
+reaches the wrapper's 3e-3 in every step, where two were needed. On the Poisson benchmark
+scene with one obstacle moved 1 cm (389 changed cells) the residual after one cycle drops from
+1.16e-2 to 3.9e-3 and after two from 5.5e-4 to 1.7e-4; with all ten moved (5056 cells) the
+shell is too large and nothing changes.
 
 The shell is found by a breadth-first dilation of the changed cells (each cell visited once,
 through blocked cells too) into a reusable mark array; the passes cost ``PASSES`` x the shell's
@@ -24,12 +26,14 @@ from numba import njit
 from psf_gym.poisson._split_io import _pos
 
 RADIUS = 6
-"""Shell half-width around the changed cells [cells, city-block]."""
+"""Shell half-width around the changed cells [cells, city-block]. Replaying 23 steps of the
+moving scene at 100³ and 3e-3, steps done in one cycle: radius 6 with 6 passes 23, with 10
+passes 23; radius 5, 8 passes 21; radius 4, 8 passes 5 (the shell: ~28k, 21k, 14k cells)."""
 PASSES = 10
-"""Red-black SOR passes over the shell."""
+"""Red-black SOR passes over the shell (~3.6 ms for the ~28k cells above, 6 passes ~2.7 ms;
+both did every replayed step in one cycle; 10 is what the README's runs used)."""
 OMEGA = 1.4
-"""Over-relaxation of the passes (measured: ω 1.0 with 6 passes over 4 cells, 1.4 with 16 over
-8 cells; both keep the iterate smooth at the shell's edge)."""
+"""Over-relaxation factor of the passes."""
 MAX_WORK = 0.5
 """Largest ``PASSES x shell cells`` per grid cell for which the passes run."""
 

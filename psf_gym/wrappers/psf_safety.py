@@ -31,11 +31,12 @@ OCCUPANCY_SOURCES = ("geometry", "depth")
 INVALID_ACTION_POLICIES = ("raise", "brake")
 #: Default ``level`` h₀ of the filter in scenes with moving obstacles (see ``filter_kwargs``).
 MOVING_LEVEL = 0.015
-#: Default warm Poisson tolerance among moving obstacles. 3e-3 takes 2 warm cycles per step
-#: instead of 1e-4's 3 (the step 1.24x faster at 100³, h within 7e-5 of max h of a tight
-#: solve); 48 paired 300-step episodes of the moving-scene suite at the 2 cm default
-#: (``benchmarks/safety_suite.py --warm-tol``) gave the same collisions (none), fallback
-#: steps (2509 against 2510) and smallest true distance (to 0.1 mm) at both tolerances.
+#: Default warm Poisson tolerance among moving obstacles. 3e-3 takes 1 warm cycle per step
+#: instead of 1e-4's 2 (the step 1.34x faster at 100³ in ``benchmarks/bench_wrapper.py``; h
+#: within 3.5e-4 of max h of a tight solve); 48 paired 300-step episodes of the moving-scene
+#: suite at the 2 cm default (``benchmarks/safety_suite.py --warm-tol``) gave the same
+#: collisions (none), fallback steps (2509 against 2510) and smallest true distance (to
+#: 0.1 mm) at both tolerances.
 WARM_TOL = 3e-3
 
 

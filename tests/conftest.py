@@ -28,6 +28,17 @@ def record_calls(monkeypatch):
     return install
 
 
+def pytest_collection_modifyitems(config, items):
+    # PSF_GYM_FAST=1 (set by .ci/run) skips the tests marked slow: each is covered by a
+    # benchmark script whose results the README reports.
+    if os.environ.get("PSF_GYM_FAST") != "1":
+        return
+    skip = pytest.mark.skip(reason="slow test skipped with PSF_GYM_FAST=1; see its benchmark")
+    for item in items:
+        if "slow" in item.keywords:
+            item.add_marker(skip)
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_sessionstart(session):
     # Under xdist, compile the numba kernels once, in two processes, before the workers

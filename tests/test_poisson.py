@@ -149,10 +149,11 @@ def test_warm_start_from_solution_needs_no_iteration():
 
 
 def test_warm_start_after_obstacle_motion_is_faster():
-    free0, s = scene(32)
-    free1, _ = scene(32, offset=0.5 / 32)
-    assert np.count_nonzero(free0 != free1) > 0
-    for method in ("multigrid", "sor"):
+    # 32^3 reaches multigrid's parallel kernels; SOR's sweeps to 1e-11 are cheaper at 20^3
+    for method, n in (("multigrid", 32), ("sor", 20)):
+        free0, s = scene(n)
+        free1, _ = scene(n, offset=0.5 / n)
+        assert np.count_nonzero(free0 != free1) > 0
         prev = solve(free0, s, tol=1e-8, method=method)
         cold = solve(free1, s, tol=1e-6, method=method)
         warm = solve(free1, s, initial=prev.h, tol=1e-6, method=method)

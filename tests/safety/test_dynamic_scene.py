@@ -26,6 +26,7 @@ def test_dynamic_scene_adversaries_collide_without_filter():
     assert rate >= 0.8, f"only {rate:.0%} of unfiltered adversarial episodes collided"
 
 
+@pytest.mark.slow  # covered by benchmarks/safety_suite.py --dynamic-resolution 0.02 (README)
 def test_dynamic_scene_at_the_default_resolution():
     # seed 0 of both adversaries pushed a sample deep into the buffer before the interior of
     # the buffered obstacles was graded; the arm then had no direction to escape along

@@ -35,7 +35,9 @@ WRAPPER = {"resolution": 0.04}
 
 
 def _episodes(env, filter_on, env_name="Lift", seeds=SEEDS):
-    return [run_episode(env_name, c, filter_on=filter_on, seed=s, env=env, max_steps=STEPS)
+    # Unfiltered runs only ask whether the adversary collides: they end at the first collision.
+    return [run_episode(env_name, c, filter_on=filter_on, seed=s, env=env, max_steps=STEPS,
+                        stop_on_collision=not filter_on)
             for c in ADVERSARIES for s in seeds]
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import shutil
 import sys
 
 import pytest
@@ -20,12 +19,12 @@ def test_unknown_part_lists_the_valid_ones():
         warmup.warm_up(["gpu"])
 
 
-def test_a_failing_part_raises_naming_it(monkeypatch):
-    false = shutil.which("false")
-    if false is None:
-        pytest.skip("no `false` executable")
-    monkeypatch.setattr(sys, "executable", false)  # the part's process exits 1
-    with pytest.raises(RuntimeError, match=r"warm-up part 'poisson' failed \(exit 1\)"):
+def test_a_failing_part_raises_naming_it(monkeypatch, tmp_path):
+    failing = tmp_path / "python"
+    failing.write_text("#!/bin/sh\necho broken interpreter\nexit 1\n")
+    failing.chmod(0o755)
+    monkeypatch.setattr(sys, "executable", str(failing))  # the part's process exits 1
+    with pytest.raises(RuntimeError, match=r"(?s)warm-up part 'poisson' failed \(exit 1\).*broken"):
         warmup.warm_up(["poisson"], parallel=False)
 
 

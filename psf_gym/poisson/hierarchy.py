@@ -172,6 +172,7 @@ class Hierarchy:
         self._split_ok = False
         self._twins: dict[int, SplitFine] = {}
         self._pending: list | None = None  # changed fine boxes since the last valid coarsening
+        self.shell = None  # warm-start shell buffers (multigrid, ._shell), made on first use
 
     def split_fine(self) -> SplitFine:
         """The split-layout twin of level 0 with the mask of the last :meth:`build`."""

@@ -160,10 +160,9 @@ def _relax_changed(prob: Problem, nat: Level, fine, b0, bc: float, const: bool,
     if SHELL and const and hier is not None and isinstance(fine, SplitFine):
         # Over-relax a shell around the change first (:mod:`._shell`): the first cycle then
         # removes much more of the warm start's residual.
-        shell = getattr(hier, "_shell", None)
-        if shell is None or shell.mark.shape != tuple(n + 2 for n in prob.shape):
-            shell = hier._shell = Shell(prob.shape)
-        if shell.relax(fine.x, fine.m, bc, fine.s2, idx, count):
+        if hier.shell is None:
+            hier.shell = Shell(prob.shape)
+        if hier.shell.relax(fine.x, fine.m, bc, fine.s2, idx, count):
             return
     fine.relax_around(b0, bc, const, idx, count)
 

@@ -115,7 +115,7 @@ _STORES: dict = {}
 
 @contextmanager
 def _config(mixed: bool = True, gamma: int | None = None, split: bool = True,
-            local_update: bool = True, threads: int | None = None, coarse=np.float32,
+            local_update: bool = False, threads: int | None = None, coarse=np.float32,
             nu_fine: int | None = None, warm_mixed: bool | None = None,
             composite_update: bool = False, patch: bool = True):
     """Temporarily switch solver variants (the baselines of the same run)."""

@@ -5,9 +5,10 @@ same adversarial nominal actions), and their ratio. Dynamic scene: the whole per
 pipeline (occupancy + buffer + warm Poisson update + interior grading and ∂h/∂t + QP)
 broken down by stage, at the 100³ grid with ε = 0.1 for several warm tolerances (same run,
 ratio against 1e-4, the wrapper's default before session 6; with the largest error of the
-warm h against a tight solve of the same free set, relative to max h), without the warm
-start's shell relaxation (``multigrid.SHELL = False``, the session-5 warm start), and at 50³
-and at ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3). Medians over the steps
+warm h against a tight solve of the same free set, relative to max h), with session 6's warm
+start (the windowed update of ``psf_gym.poisson.local`` switched on, the shell relaxation at
+radius 6, 10 passes, ω 1.4), with session 5's (windows, no shell: ``multigrid.SHELL = False``),
+and at 50³ and at ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3). Medians over the steps
 of a rollout. Then the field stage alone at 100³ (interior grading + ∂h/∂t, what runs
 around the solve) against the previous implementation (raster-sweep layers into fresh
 arrays, a copying ``update``).
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from contextlib import contextmanager
 
 import gymnasium as gym
 import numba as nb
@@ -28,7 +30,7 @@ import psf_gym.envs  # noqa: F401
 from psf_gym.envs import ENV_IDS
 from psf_gym.field import SafetyFunction
 from psf_gym.interior import INTERIOR_LAYERS, _fill, _first_free_mean, extend_interior
-from psf_gym.poisson import multigrid, solve
+from psf_gym.poisson import _shell, local, multigrid, solve
 from psf_gym.wrappers import PSFSafetyWrapper
 from psf_gym.wrappers.psf_safety import WARM_TOL
 
@@ -67,6 +69,24 @@ def static_throughput(steps: int, repeats: int) -> dict:
     filt_sps = _steps_per_second(filtered, actions, repeats)
     return {"raw_steps_per_s": raw_sps, "filtered_steps_per_s": filt_sps,
             "ratio": filt_sps / raw_sps}
+
+
+@contextmanager
+def _warm_start(windows: bool, shell: tuple[int, int, float] | None):
+    """Temporarily switch to an earlier warm start: the windowed update on/off and the shell
+    relaxation's (radius, passes, ω), or None for no shell."""
+    saved = (local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA)
+    local.ENABLED, multigrid.SHELL = windows, shell is not None
+    if shell is not None:
+        _shell.RADIUS, _shell.PASSES, _shell.OMEGA = shell
+    try:
+        yield
+    finally:
+        local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA = saved
+
+
+BASELINES = {"session6": (True, (6, 10, 1.4)), "noshell": (True, None)}
+"""Earlier warm starts timed in the same run: session 6's default, session 5's (no shell)."""
 
 
 def dynamic_pipeline(resolution: float, eps: float, steps: int, warm_tol: float = WARM_TOL,
@@ -180,12 +200,11 @@ def main(quick: bool = False, steps: int | None = None) -> dict:
     n_dyn = max(30, steps // 4)
     for tol in WARM_TOLS:
         figures[f"dynamic_100_eps0.1_tol{tol:g}"] = dynamic_pipeline(0.02, 0.1, n_dyn, tol, 3)
-    # Baseline of the warm start's shell relaxation (psf_gym.poisson._shell), same run.
-    multigrid.SHELL = False
-    try:
-        figures["dynamic_100_eps0.1_noshell"] = dynamic_pipeline(0.02, 0.1, n_dyn, WARM_TOL, 3)
-    finally:
-        multigrid.SHELL = True
+    # Earlier warm starts at the same tolerance, same run.
+    for name, (windows, shell) in BASELINES.items():
+        with _warm_start(windows, shell):
+            figures[f"dynamic_100_eps0.1_{name}"] = dynamic_pipeline(0.02, 0.1, n_dyn,
+                                                                     WARM_TOL, 3)
     for name, res, eps in (("dynamic_50_eps0.1", 0.04, 0.1), ("dynamic_100_eps0.05", 0.02, 0.05)):
         figures[name] = dynamic_pipeline(res, eps, n_dyn)
     base = figures[f"dynamic_100_eps0.1_tol{WARM_TOLS[0]:g}"]["total"]
@@ -209,11 +228,12 @@ def main(quick: bool = False, steps: int | None = None) -> dict:
         d = figures[f"dynamic_100_eps0.1_tol{tol:g}"]
         print(f"same run: step at warm_tol 1e-4 / warm_tol {tol:g} = "
               f"{d['ratio_default_vs_this']:.2f}x")
-    d = figures["dynamic_100_eps0.1_noshell"]
-    d["ratio_noshell_vs_default"] = d["total"] / figures[f"dynamic_100_eps0.1_tol{WARM_TOL:g}"][
-        "total"]
-    print(f"same run: step without / with the warm start's shell relaxation = "
-          f"{d['ratio_noshell_vs_default']:.2f}x (warm_tol {WARM_TOL:g})")
+    default = figures[f"dynamic_100_eps0.1_tol{WARM_TOL:g}"]["total"]
+    for name in BASELINES:
+        d = figures[f"dynamic_100_eps0.1_{name}"]
+        d[f"ratio_{name}_vs_default"] = d["total"] / default
+        print(f"same run: step with the {name} warm start / the default = "
+              f"{d[f'ratio_{name}_vs_default']:.2f}x (warm_tol {WARM_TOL:g})")
     # The default-tolerance row under the name earlier reports used.
     figures["dynamic_100_eps0.1"] = figures[f"dynamic_100_eps0.1_tol{WARM_TOL:g}"]
     f = figures["field_stage_100"]

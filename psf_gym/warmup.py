@@ -6,8 +6,8 @@ compilation takes minutes of one core: the first PSF solve, filter call or envir
 of a session stalls for it. ``python -m psf_gym.warmup`` does it up front, in two processes
 that split the work between them:
 
-* ``poisson``: cold and warm multigrid solves (serial and parallel kernels, the windowed and
-  the global warm update, constant and array forcing) and red-black SOR;
+* ``poisson``: cold and warm multigrid solves (serial and parallel kernels, the global warm
+  update and the opt-in windowed one, constant and array forcing) and red-black SOR;
 * ``envs``: a few filtered steps of every environment in both control modes (robot
   kinematics, surface sampling, rasterization and buffering, the field and its bounds, the
   interior grading, the fused filter front, true distances), with the Poisson solve replaced
@@ -33,7 +33,9 @@ PARTS = ("poisson", "envs")
 def warm_poisson() -> None:
     """Solve small PSF problems the ways the package does (cold, warm, SOR, array forcing)."""
     from psf_gym import poisson
+    from psf_gym.poisson import local
 
+    default_windows = local.ENABLED
     rng = np.random.default_rng(0)
     for n in (20, 40):  # 40^3 is above the parallel-kernel threshold (32^3 cells)
         free = rng.random((n, n, n)) > 0.1
@@ -42,9 +44,14 @@ def warm_poisson() -> None:
         ref = poisson.solve(free, spacing)
         moved = free.copy()
         moved[n // 2, n // 2, 1:n // 2] = False
-        for tol in (1e-4, 3e-3):
-            poisson.solve(free, spacing, initial=ref.h)  # the cached mask is the previous one
-            poisson.solve(moved, spacing, initial=ref.h, tol=tol)
+        for tol, windows in ((1e-4, False), (3e-3, False), (3e-3, True)):
+            # (The windowed update is opt-in, off by default; its tests switch it on.)
+            local.ENABLED = windows
+            try:
+                poisson.solve(free, spacing, initial=ref.h)  # the cached mask: the previous one
+                poisson.solve(moved, spacing, initial=ref.h, tol=tol)
+            finally:
+                local.ENABLED = default_windows
         poisson.solve(free, spacing, forcing=np.full(free.shape, -1.0))
         poisson.solve(free, spacing, method="sor", tol=1e-3)
 

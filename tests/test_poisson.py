@@ -284,11 +284,31 @@ def two_spheres(n=56, shift=0.0, radius=0.07):
 
 
 @pytest.fixture
-def local_spy(record_calls):
+def windows(monkeypatch):
+    """Switch the windowed update on (off by default: see ``local.ENABLED``)."""
+    from psf_gym.poisson import local
+
+    monkeypatch.setattr(local, "ENABLED", True)
+
+
+@pytest.fixture
+def local_spy(record_calls, windows):
     """Records every outcome of the windowed update (None = it did not apply)."""
     from psf_gym.poisson import local
 
     return record_calls(local, "try_local")
+
+
+def test_local_update_off_by_default(record_calls):
+    """The default warm path is the global one, even at a tolerance the windows accept."""
+    from psf_gym.poisson import local
+
+    spy = record_calls(local, "try_local")
+    free0, s = two_spheres()
+    free1, _ = two_spheres(shift=0.5 / 56)
+    prev = solve(free0, s, tol=1e-8)
+    out = solve(free1, s, initial=prev.h, tol=1e-2)
+    assert spy == [None] and out.converged
 
 
 def check_warm(out, free, s, ref, tol):
@@ -324,7 +344,8 @@ def test_local_update_matches_full_solve(local_spy, tol, monkeypatch):
 
 
 @pytest.mark.parametrize("windows_at_any_tol", [False, True])
-def test_local_update_blocked_cells_zeroed_and_nonnegative(windows_at_any_tol, monkeypatch):
+def test_local_update_blocked_cells_zeroed_and_nonnegative(windows_at_any_tol, monkeypatch,
+                                                           windows):
     from psf_gym.poisson import local
 
     if windows_at_any_tol:
@@ -353,7 +374,7 @@ def test_local_update_falls_back_for_large_change(local_spy, monkeypatch):
 
 
 @pytest.mark.parametrize("windows_at_any_tol", [False, True])
-def test_local_update_sequence_of_moves(windows_at_any_tol, monkeypatch):
+def test_local_update_sequence_of_moves(windows_at_any_tol, monkeypatch, windows):
     from psf_gym.poisson import local
 
     if windows_at_any_tol:

@@ -51,12 +51,13 @@ def solve(
         initial: Optional (nx, ny, nz) warm start (e.g. the previous solve's ``h``); its values
             on non-free cells are ignored. Must be finite. With multigrid and constant forcing
             the solver diffs ``free`` against the mask of its previous solve of this shape
-            (thread-local state) and works mostly around the changed cells: windowed
-            re-solves for ``tol >= 3e-3`` (:mod:`psf_gym.poisson.local`), composite cycles
-            (fine smoothing in windows, global coarse corrections,
-            :mod:`psf_gym.poisson.composite`) below; ``initial`` stays authoritative and the
-            reported residual is always recomputed over the whole grid, so any ``initial``
-            is safe.
+            (thread-local state): it patches the multigrid hierarchy around a small change
+            and over-relaxes a shell around the changed cells before the global cycles
+            (:mod:`psf_gym.poisson._shell`); two opt-in variants work in windows around them
+            (:mod:`psf_gym.poisson.local`, :mod:`psf_gym.poisson.composite`, both off by
+            default: slower than the global cycles after the shell). ``initial`` stays
+            authoritative and the reported residual is always recomputed over the whole
+            grid, so any ``initial`` is safe.
         tol: Target relative residual ``||Δh - f||_2 / ||f||_2`` over the free cells.
         method: ``"multigrid"`` (default), ``"sor"``, ``"torch"`` or ``"auto"``.
         max_iter: Cap on multigrid cycles / SOR sweeps (None = backend default). When it is hit

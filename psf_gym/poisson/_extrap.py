@@ -13,7 +13,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 
 class Extrapolation(NamedTuple):
@@ -33,43 +33,62 @@ class Extrapolation(NamedTuple):
     cnt: np.ndarray
 
 
-@njit(cache=True, fastmath=False)
-def _lists(m, th):
+@njit(inline="always")
+def _plane(m, th, i, k, dst, src, w, cnt, fill):
+    # Blocked cells of plane i next to free ones, in C order; with ``fill`` also written from
+    # slot k on. Returns the number of such cells in the plane.
     n0, n1, n2 = m.shape
-    k = 0
-    for stage in range(2):
-        if stage == 1:
-            dst = np.empty(k, np.int64)
-            src = np.zeros((k, 6), np.int64)
-            w = np.zeros((k, 6))
-            cnt = np.zeros(k)
-            k = 0
-        for i in range(n0):
-            for j in range(n1):
-                for l in range(n2):
-                    if m[i, j, l]:
+    start = k
+    for j in range(n1):
+        for l in range(n2):
+            if m[i, j, l]:
+                continue
+            c = 0
+            for a in range(3):
+                for sg in range(2):
+                    step = 1 if sg else -1
+                    ci = i + step if a == 0 else i
+                    cj = j + step if a == 1 else j
+                    ck = l + step if a == 2 else l
+                    if ci < 0 or cj < 0 or ck < 0 or ci >= n0 or cj >= n1 or ck >= n2:
                         continue
-                    c = 0
-                    for a in range(3):
-                        for sg in range(2):
-                            step = 1 if sg else -1
-                            ci = i + step if a == 0 else i
-                            cj = j + step if a == 1 else j
-                            ck = l + step if a == 2 else l
-                            if ci < 0 or cj < 0 or ck < 0 or ci >= n0 or cj >= n1 or ck >= n2:
-                                continue
-                            if m[ci, cj, ck] == 0:
-                                continue
-                            if stage == 1:
-                                d = 2 * a + (1 - sg)  # the face of C that sees N
-                                src[k, c] = (ci * n1 + cj) * n2 + ck
-                                w[k, c] = 1.0 - 1.0 / th[d, ci, cj, ck]
-                            c += 1
-                    if c:
-                        if stage == 1:
-                            dst[k] = (i * n1 + j) * n2 + l
-                            cnt[k] = c
-                        k += 1
+                    if m[ci, cj, ck] == 0:
+                        continue
+                    if fill:
+                        d = 2 * a + (1 - sg)  # the face of C that sees N
+                        src[k, c] = (ci * n1 + cj) * n2 + ck
+                        w[k, c] = 1.0 - 1.0 / th[d, ci, cj, ck]
+                    c += 1
+            if c:
+                if fill:
+                    dst[k] = (i * n1 + j) * n2 + l
+                    cnt[k] = c
+                k += 1
+    return k - start
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def _lists(m, th):
+    # Two parallel passes over the planes: count, then fill from each plane's prefix offset
+    # (the lists come out in C order, as a serial scan would make them).
+    n0 = m.shape[0]
+    counts = np.zeros(n0, np.int64)
+    e1 = np.zeros(1, np.int64)
+    e2 = np.zeros((1, 6), np.int64)
+    e3 = np.zeros((1, 6))
+    e4 = np.zeros(1)
+    for i in prange(n0):  # prange indices are unsigned: i +- 1 needs a signed i
+        counts[i] = _plane(m, th, np.int64(i), 0, e1, e2, e3, e4, False)
+    offsets = np.zeros(n0 + 1, np.int64)
+    for i in range(n0):
+        offsets[i + 1] = offsets[i] + counts[i]
+    k = offsets[n0]
+    dst = np.empty(k, np.int64)
+    src = np.zeros((k, 6), np.int64)
+    w = np.zeros((k, 6))
+    cnt = np.zeros(k)
+    for i in prange(n0):
+        _plane(m, th, np.int64(i), offsets[i], dst, src, w, cnt, True)
     return dst, src, w, cnt
 
 

@@ -16,7 +16,7 @@ range is the changed region of the next level. Recomputing exactly those ranges 
 masks first, then all coefficients, since coefficients read neighbouring masks) gives bitwise
 the arrays of a full rebuild on every entry that the cycles read (``θ`` of faces that are no
 longer blocked keeps a stale value in both cases; it is never read). The extrapolation lists
-are rebuilt per level (one scan of the coarse level).
+and residual fold lists (:mod:`._fold`) are rebuilt per level (one scan of the coarse level).
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ import numpy as np
 
 from psf_gym.poisson import _coarsen as co
 from psf_gym.poisson import _extrap as ex
+from psf_gym.poisson import _fold as fd
 
 
 def coarse_ranges(lo: np.ndarray, hi: np.ndarray, coarse_shape) -> tuple:
@@ -69,5 +70,6 @@ def patch_levels(levels: list, boxes: list[tuple[np.ndarray, np.ndarray]]) -> bo
             sl = tuple(slice(a + 1, b + 1) for a, b in zip(clo, chi, strict=True))
             np.divide(1.0, coarse.d[sl], out=coarse.dinv[sl])
         coarse.ext = ex.build(coarse.m, coarse.th)
+        coarse.fold = fd.build(parent.m, coarse.m)
         boxes = [(clo, chi) for _, _, clo, chi in ranges]
     return True

@@ -8,8 +8,8 @@ later ones. :data:`PASSES` red-black SOR passes (ω = :data:`OMEGA`) over the fr
 the moving-obstacle scene at 100³ (a few hundred changed cells per step) one cycle then
 reaches the wrapper's 3e-3 in every step, where two were needed. On the Poisson benchmark
 scene with one obstacle moved 1 cm (389 changed cells) the residual after one cycle drops from
-1.16e-2 to 3.9e-3 and after two from 5.5e-4 to 1.7e-4; with all ten moved (5056 cells) the
-shell is too large and nothing changes.
+1.16e-2 to 1.8e-3 and after two from 5.5e-4 to 6.1e-5 (below 1e-4: two cycles instead of
+three); with all ten moved (5056 cells) the shell is too large and nothing changes.
 
 The shell is found by a breadth-first dilation of the changed cells (each cell visited once,
 through blocked cells too) into a reusable mark array; the passes cost ``PASSES`` x the shell's
@@ -25,15 +25,20 @@ from numba import njit
 
 from psf_gym.poisson._split_io import _pos
 
-RADIUS = 6
-"""Shell half-width around the changed cells [cells, city-block]. Replaying 23 steps of the
-moving scene at 100³ and 3e-3, steps done in one cycle: radius 6 with 6 passes 23, with 10
-passes 23; radius 5, 8 passes 21; radius 4, 8 passes 5 (the shell: ~28k, 21k, 14k cells)."""
-PASSES = 10
-"""Red-black SOR passes over the shell (~3.6 ms for the ~28k cells above, 6 passes ~2.7 ms;
-both did every replayed step in one cycle; 10 is what the README's runs used)."""
-OMEGA = 1.4
-"""Over-relaxation factor of the passes."""
+RADIUS = 8
+"""Shell half-width around the changed cells [cells, city-block]. On the Poisson benchmark
+scene (one obstacle moved 1 cm, 389 changed cells) the residual after two cycles: radius 6 with
+10 passes at ω 1.4 (session 6) 1.73e-4, radius 8 with 10 passes 9.3e-5, with 6 passes at ω 1.3
+6.1e-5, radius 10 with 8 passes at ω 1.3 5.0e-5; so at 1e-4 the warm update takes two cycles
+instead of three. Replaying 76 recorded steps of the moving scene at 100³ (two seeds): at 1e-4
+every step in 2 cycles (radius 6: 45 of them in 3), 1.22x faster per solve in the same
+process; at 3e-3 every step in one cycle either way."""
+PASSES = 6
+"""Red-black SOR passes over the shell. More passes over-relax towards the shell's own frame
+(a truncated problem): at radius 8, 6 passes leave less after two cycles than 8 or 10."""
+OMEGA = 1.3
+"""Over-relaxation factor of the passes (radius 8, 10 passes: ω 1.3 7.4e-5, 1.4 9.3e-5, 1.5
+1.1e-4 after two cycles; radius 10, 6 passes, ω 1.0 1.3e-4)."""
 MAX_WORK = 0.5
 """Largest ``PASSES x shell cells`` per grid cell for which the passes run."""
 

@@ -43,7 +43,7 @@ from psf_gym.poisson import _composite as kc
 from psf_gym.poisson import _extrap as ex
 from psf_gym.poisson import _stencil as st
 from psf_gym.poisson import _warm as wk
-from psf_gym.poisson._coarsen import fold_blocked
+from psf_gym.poisson._fold import fold_level
 from psf_gym.poisson._problem import Problem, bad_initial_error
 from psf_gym.poisson.hierarchy import FOLD_WEIGHT, PARALLEL_MIN_CELLS, Hierarchy
 
@@ -194,7 +194,7 @@ def try_composite(prob: Problem, hier: Hierarchy, omega: float) -> CompositeOutc
         r2 = _restrict_windows(win, coarse, bc, inv_s2, dummy)
         if math.sqrt(r2) <= target or cycles >= min(MAX_CYCLES, prob.max_iter or MAX_CYCLES):
             break
-        fold_blocked(coarse.b, coarse.m, FOLD_WEIGHT)
+        fold_level(coarse, FOLD_WEIGHT)
         _correction_cycle(levels, 1, omega)
         ex.apply_level(coarse)
         kc.accumulate(acc, coarse.x)

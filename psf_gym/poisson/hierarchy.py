@@ -23,6 +23,8 @@ from psf_gym.poisson import _coarsen as co
 from psf_gym.poisson import _extrap as ex
 from psf_gym.poisson import _stencil as st
 from psf_gym.poisson import _warm as wk
+from psf_gym.poisson._fold import build as build_fold
+from psf_gym.poisson._fold import fold_level
 from psf_gym.poisson._patch import patch_levels
 
 if TYPE_CHECKING:
@@ -61,6 +63,7 @@ class Level:
         dinv: ``1 / d`` (coarse levels only), what the smoother multiplies by.
         th: (6, padded shape) boundary distances [cells] of blocked faces (coarse levels only).
         ext: Boundary extrapolation lists of a coarse level (:mod:`._extrap`).
+        fold: Residual fold lists of a coarse level (:mod:`._fold`).
         nfree: Number of free cells after the last :meth:`Hierarchy.build`.
         parallel: Whether this level uses the parallel kernels.
     """
@@ -81,6 +84,7 @@ class Level:
         self.nfree = 0
         self.parallel = int(np.prod(shape)) >= PARALLEL_MIN_CELLS
         self.ext: ex.Extrapolation | None = None  # coarse levels, set by Hierarchy.build
+        self.fold = None  # coarse levels: residual fold lists (._fold), set with ``ext``
 
     @property
     def s2(self) -> float:
@@ -104,7 +108,7 @@ class Level:
         t = self._t
         r2 = fn(self.x, self.m, b, t(bc), const, self.d, not self.coarse, t(1.0 / self.s2),
                 coarse.b, coarse.m)
-        co.fold_blocked(coarse.b, coarse.m, FOLD_WEIGHT)
+        fold_level(coarse, FOLD_WEIGHT)
         return r2
 
     def add_prolonged(self, coarse: Level) -> None:
@@ -242,6 +246,7 @@ class Hierarchy:
                                      coarse.d)
             np.divide(1.0, coarse.d, out=coarse.dinv)
             coarse.ext = ex.build(coarse.m, coarse.th)
+            coarse.fold = build_fold(parent.m, coarse.m)
             self.levels.append(coarse)
         self._coarse_ok = True
 

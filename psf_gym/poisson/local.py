@@ -40,8 +40,13 @@ from psf_gym.poisson import _warm as wk
 from psf_gym.poisson._problem import Problem, bad_initial_error
 from psf_gym.poisson.hierarchy import Hierarchy
 
-ENABLED = True
-"""Set False to force the global warm multigrid (benchmark baseline, debugging)."""
+ENABLED = False
+"""Whether warm starts with ``tol >= MIN_TOL`` try the windowed update. Off by default since
+session 7: after the shell relaxation of :mod:`._shell` one global cycle meets the wrapper's
+3e-3 on every step of the moving scene, and the windows only add work (their mask diff and
+boxing before they decline, or two window cycles before the global one when their result
+misses ``tol``). ``benchmarks/bench_wrapper.py`` times the step with them on (its
+``session6`` row) against the default in the same run."""
 MARGIN = 8
 """Dilation of each cluster's bounding box [cells]: the correction decays over a few cells."""
 BLOCK = 8
@@ -228,7 +233,7 @@ def _far_field(prob: Problem, hier: Hierarchy, boxes, omega: float) -> None:
     # the windows and a 2-cell layer around them only: elsewhere the residual is that of the
     # previous solution (negligible against tol), so the full fine restriction pass is skipped.
     from psf_gym.poisson import _stencil as st
-    from psf_gym.poisson._coarsen import fold_blocked
+    from psf_gym.poisson._fold import fold_level
     from psf_gym.poisson.hierarchy import FOLD_WEIGHT
     from psf_gym.poisson.multigrid import NU_FINE, _correction_cycle
 
@@ -239,7 +244,7 @@ def _far_field(prob: Problem, hier: Hierarchy, boxes, omega: float) -> None:
         c0 = np.maximum((lo - 2) // 2, 0) + 1
         c1 = np.minimum((hi + 1) // 2 + 1, nc) + 1
         wk.restrict_box(fine.x, fine.m, prob.fconst, 1.0 / fine.s2, coarse.b, c0, c1)
-    fold_blocked(coarse.b, coarse.m, FOLD_WEIGHT)
+    fold_level(coarse, FOLD_WEIGHT)
     _correction_cycle(hier.levels, 1, omega)
     fine.add_prolonged(coarse)
     dummy = st.dummy_rhs()

@@ -31,7 +31,7 @@ import numpy as np
 
 from psf_gym.errors import SolverError
 from psf_gym.poisson import _split_mixed as km
-from psf_gym.poisson._coarsen import fold_blocked
+from psf_gym.poisson._fold import fold_level
 from psf_gym.poisson._problem import Problem
 from psf_gym.poisson._threads import refresh as refresh_threads
 from psf_gym.poisson.hierarchy import FOLD_WEIGHT, Hierarchy
@@ -115,7 +115,7 @@ def refine(prob: Problem, hier: Hierarchy, x: np.ndarray, omega: float, it: int,
 
             sio.store(h, x)
             return h, rel, it, rel <= prob.tol
-        fold_blocked(coarse.b, coarse.m, FOLD_WEIGHT)
+        fold_level(coarse, FOLD_WEIGHT)
         est, prev = rel, math.inf
         # A stall means e itself hit the float32 floor (~1e-5 of ||r||, e.g. when the warm
         # start was far off): the next round restarts from the float64 h = x + e. The first

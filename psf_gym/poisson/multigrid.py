@@ -188,10 +188,11 @@ def solve_multigrid(
 ) -> tuple[np.ndarray, float, int, bool]:
     """Run multigrid on a validated problem.
 
-    A warm start with constant forcing first tries the windowed update of
+    A warm start with constant forcing may first try the windowed update of
     :mod:`psf_gym.poisson.local` (``tol >= local.MIN_TOL``) or the composite update of
-    :mod:`psf_gym.poisson.composite` (tighter ``tol``); when its exact global residual misses
-    ``tol`` the global cycles continue from its iterate (its cycles count in the iterations).
+    :mod:`psf_gym.poisson.composite` (tighter ``tol``), both off by default (``ENABLED``);
+    when its exact global residual misses ``tol`` the global cycles continue from its iterate
+    (its cycles count in the iterations).
 
     Args:
         prob: Validated problem.

@@ -10,10 +10,10 @@ from __future__ import annotations
 import numba
 import numpy as np
 
-from psf_gym.poisson import _coarsen as co
 from psf_gym.poisson import _extrap as ex
 from psf_gym.poisson import _split as sp
 from psf_gym.poisson import _split_io as sio
+from psf_gym.poisson._fold import fold_level
 from psf_gym.poisson.hierarchy import FOLD_WEIGHT, PARALLEL_MIN_CELLS, Level
 
 
@@ -80,14 +80,14 @@ class SplitFine:
         fn = sp.residual_restrict_par if self.parallel else sp.residual_restrict_ser
         t = self._t
         r2 = fn(self.x, self.m, b, t(bc), const, t(1.0 / self.s2), self._c6, coarse.b)
-        co.fold_blocked(coarse.b, coarse.m, FOLD_WEIGHT)
+        fold_level(coarse, FOLD_WEIGHT)
         return r2
 
     def restrict_constant(self, bc: float, coarse: Level) -> None:
         """``coarse.b`` = the restriction of the constant rhs ``bc`` (= the restricted residual
         of ``x = 0``, whatever ``x`` holds)."""
         sp.restrict_constant(self.m, bc, coarse.b)
-        co.fold_blocked(coarse.b, coarse.m, FOLD_WEIGHT)
+        fold_level(coarse, FOLD_WEIGHT)
 
     def residual_norm2(self, b, bc: float, const: bool) -> float:
         """Squared 2-norm of the residual over the free cells."""

@@ -532,6 +532,60 @@ def test_split_load_counts_non_finite_and_clamps():
     np.testing.assert_array_equal(out, expect)
 
 
+def _split_reference(src, free, lo):
+    """Split arrays (2, n0+2, n1+2, ceil(n2/2)+1) of a natural array, written with numpy:
+    even k at E[k // 2], odd k at O[k // 2 + 1]; non-finite -> 0, clamp at lo, mask, ghosts 0."""
+    n0, n1, n2 = src.shape
+    nh = (n2 + 1) // 2
+    v = np.where(np.isfinite(src), src, 0.0)
+    v = np.where(free, np.maximum(v, lo), 0.0)
+    out = np.zeros((2, n0 + 2, n1 + 2, nh + 1))
+    out[0, 1:-1, 1:-1, : (n2 + 1) // 2] = v[:, :, 0::2]
+    out[1, 1:-1, 1:-1, 1 : n2 // 2 + 1] = v[:, :, 1::2]
+    return out
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(shape=st.tuples(st.integers(1, 7), st.integers(1, 7), st.integers(1, 12)),
+       seed=st.integers(0, 2**31 - 1), clamp=st.booleans())
+def test_split_load_and_store_match_a_numpy_reference(shape, seed, clamp):
+    from psf_gym.poisson import _split_io as sio
+    from psf_gym.poisson.split_level import SplitFine
+
+    rng = np.random.default_rng(seed)
+    free = rng.random(shape) < 0.7
+    src = rng.normal(size=shape)
+    src[rng.random(shape) < 0.1] = 0.0
+    src[rng.random(shape) < 0.1] = np.nan
+    src[rng.random(shape) < 0.05] = -np.inf
+    spl = SplitFine(shape)
+    spl.load_mask(free)
+    spl.x[...] = 9.0  # every entry the load owns must be written
+    lo = 0.0 if clamp else -np.inf
+    bad = sio.load(spl.x, src, spl.m, lo)
+    assert bad == np.count_nonzero(~np.isfinite(src))
+    want = _split_reference(src, free, lo)
+    ghosts = np.zeros(spl.x.shape, bool)  # E[nh] and O[0] of each row are never written
+    ghosts[0, :, :, -1] = ghosts[1, :, :, 0] = True
+    ghosts[:, [0, -1]] = ghosts[:, :, [0, -1]] = True
+    np.testing.assert_array_equal(spl.x[~ghosts], want[~ghosts])
+    counted = SplitFine(shape)
+    counted.load_mask(free)
+    counts = np.zeros(shape[0], np.int64)
+    assert sio.load_counting(counted.x, src, counted.m, counts) == bad
+    np.testing.assert_array_equal(counted.x[~ghosts], _split_reference(src, free, -np.inf)[
+        ~ghosts])
+    was_free = src != 0.0  # the rule: free now and 0 before, or blocked now and not 0
+    assert counts.sum() == np.count_nonzero(free != was_free)
+    x = rng.normal(size=spl.x.shape)
+    out = np.full(shape, np.nan)
+    sio.store(out, x)
+    expect = np.empty(shape)
+    expect[:, :, 0::2] = x[0, 1:-1, 1:-1, : (shape[2] + 1) // 2]
+    expect[:, :, 1::2] = x[1, 1:-1, 1:-1, 1 : shape[2] // 2 + 1]
+    np.testing.assert_array_equal(out, expect)
+
+
 @settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(shape=st.tuples(st.integers(1, 9), st.integers(1, 9), st.integers(1, 9)),
        seed=st.integers(0, 2**31 - 1))

@@ -268,11 +268,15 @@ def prolong_add_ser(x, m, ec, assign):
 
 @njit(inline="always", fastmath=False)
 def _store_row(h, x, i, j):
+    # Interleave the even/odd halves of split row (i, j) into natural row (i - 1, j - 1):
+    # pairs first, then the odd-length tail, so that the loop has no branch (vectorizes).
     n2 = h.shape[2]
-    for q in range(x.shape[3] - 1):
+    half = n2 // 2
+    for q in range(half):
         h[i - 1, j - 1, 2 * q] = x[0, i, j, q]
-        if 2 * q + 1 < n2:
-            h[i - 1, j - 1, 2 * q + 1] = x[1, i, j, q + 1]
+        h[i - 1, j - 1, 2 * q + 1] = x[1, i, j, q + 1]
+    if n2 & 1:
+        h[i - 1, j - 1, n2 - 1] = x[0, i, j, half]
 
 
 @njit(parallel=True, cache=True, fastmath=False)

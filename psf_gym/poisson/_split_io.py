@@ -8,6 +8,50 @@ import numpy as np
 from numba import njit, prange
 
 
+@njit(inline="always", fastmath=False)
+def _load_cell(v, free, lo, clamp):
+    # (value to store, 1 if v is not finite): non-finite -> 0, then the clamp, then the mask.
+    # Selects, no branches: the row loops below vectorize.
+    fin = (v - v) == 0.0  # False for NaN and +-inf
+    w = v if fin else 0.0
+    if clamp:
+        w = w if w > lo else lo
+    return (w if free else 0.0), (0 if fin else 1)
+
+
+@njit(inline="always", fastmath=False)
+def _load_row(dst, src, m, lo, clamp, i, j):
+    """Split row (i + 1, j + 1) of ``dst`` from natural row (i, j) of ``src``.
+
+    Returns:
+        (non-finite entries, changed cells by the rule of :func:`load_counting`).
+    """
+    n2 = src.shape[2]
+    half = n2 // 2
+    bad = 0
+    c = 0
+    for q in range(half):
+        ve = src[i, j, 2 * q]
+        vo = src[i, j, 2 * q + 1]
+        fe = m[0, i + 1, j + 1, q] != 0
+        fo = m[1, i + 1, j + 1, q + 1] != 0
+        we, be = _load_cell(ve, fe, lo, clamp)
+        wo, bo = _load_cell(vo, fo, lo, clamp)
+        dst[0, i + 1, j + 1, q] = we
+        dst[1, i + 1, j + 1, q + 1] = wo
+        bad += be + bo
+        c += (1 if fe == (ve == 0.0) else 0) + (1 if fo == (vo == 0.0) else 0)
+    if n2 & 1:  # the last even cell; its odd partner would lie beyond the grid
+        ve = src[i, j, n2 - 1]
+        fe = m[0, i + 1, j + 1, half] != 0
+        we, be = _load_cell(ve, fe, lo, clamp)
+        dst[0, i + 1, j + 1, half] = we
+        dst[1, i + 1, j + 1, half + 1] = 0.0
+        bad += be
+        c += 1 if fe == (ve == 0.0) else 0
+    return bad, c
+
+
 @njit(parallel=True, cache=True, fastmath=False)
 def load(dst, src, m, lo):
     """``dst = max(src, lo)`` on free cells, 0 elsewhere (``src`` (n0, n1, n2), any layout).
@@ -16,25 +60,11 @@ def load(dst, src, m, lo):
         Number of non-finite entries of ``src`` anywhere (as ``_warm.load_clamped``: an
         ``initial`` with NaN is rejected even where it would be ignored); stored as 0.
     """
-    n2 = src.shape[2]
-    nh = dst.shape[3] - 1
     bad = 0
+    clamp = lo > -np.inf
     for i in prange(src.shape[0]):
         for j in range(src.shape[1]):
-            for q in range(nh):
-                for par in range(2):
-                    k = 2 * q + par  # E[q] <- k = 2q, O[q + 1] <- k = 2q + 1
-                    p = q + par
-                    v = 0.0
-                    if k < n2:
-                        v = src[i, j, k]
-                        if not np.isfinite(v):
-                            bad += 1
-                            v = 0.0
-                        v = v if v > lo else lo
-                        if not m[par, i + 1, j + 1, p]:
-                            v = 0.0
-                    dst[par, i + 1, j + 1, p] = v
+            bad += _load_row(dst, src, m, lo, clamp, i, j)[0]
     return bad
 
 
@@ -55,28 +85,13 @@ def load_counting(dst, src, m, counts):
     Returns:
         Number of non-finite entries of ``src`` (stored as 0).
     """
-    n2 = src.shape[2]
-    nh = dst.shape[3] - 1
     bad = 0
     for i in prange(src.shape[0]):
         c = 0
         for j in range(src.shape[1]):
-            for q in range(nh):
-                for par in range(2):
-                    k = 2 * q + par
-                    p = q + par
-                    v = 0.0
-                    if k < n2:
-                        v = src[i, j, k]
-                        if not np.isfinite(v):
-                            bad += 1
-                            v = 0.0
-                        free = m[par, i + 1, j + 1, p] != 0
-                        if free == (src[i, j, k] == 0.0):
-                            c += 1
-                        if not free:
-                            v = 0.0
-                    dst[par, i + 1, j + 1, p] = v
+            b, cj = _load_row(dst, src, m, 0.0, False, i, j)
+            bad += b
+            c += cj
         counts[i] = c
     return bad
 
@@ -114,13 +129,14 @@ def gather_changed(src, m, counts, idx):
 def store(dst, x):
     """``dst (n0, n1, n2) = x`` back in the natural layout."""
     n2 = dst.shape[2]
-    nh = x.shape[3] - 1
+    half = n2 // 2
     for i in prange(dst.shape[0]):
         for j in range(dst.shape[1]):
-            for q in range(nh):
+            for q in range(half):  # pairs, then the odd tail: no branch in the loop
                 dst[i, j, 2 * q] = x[0, i + 1, j + 1, q]
-                if 2 * q + 1 < n2:
-                    dst[i, j, 2 * q + 1] = x[1, i + 1, j + 1, q + 1]
+                dst[i, j, 2 * q + 1] = x[1, i + 1, j + 1, q + 1]
+            if n2 & 1:
+                dst[i, j, n2 - 1] = x[0, i + 1, j + 1, half]
 
 
 @njit(parallel=True, cache=True, fastmath=False)

@@ -9,9 +9,10 @@ warm h against a tight solve of the same free set, relative to max h), with sess
 start (the windowed update of ``psf_gym.poisson.local`` switched on, the shell relaxation at
 radius 6, 10 passes, ω 1.4), with session 5's (windows, no shell: ``multigrid.SHELL = False``),
 and at 50³ and at ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3). Medians over the steps
-of a rollout. Then the field stage alone at 100³ (interior grading + ∂h/∂t, what runs
-around the solve) against the previous implementation (raster-sweep layers into fresh
-arrays, a copying ``update``).
+of a rollout; the 100³ rows at ε = 0.1 run three rollouts each, round-robin, so that load drift
+(and the solver's load-dependent thread count) hits them alike. Then the field stage alone
+at 100³ (interior grading + ∂h/∂t, what runs around the solve) against the previous
+implementation (raster-sweep layers into fresh arrays, a copying ``update``).
 
 Run: ``python benchmarks/bench_wrapper.py [--steps N] [--quick]``.
 """
@@ -89,10 +90,10 @@ BASELINES = {"session6": (True, (6, 10, 1.4)), "noshell": (True, None)}
 """Earlier warm starts timed in the same run: session 6's default, session 5's (no shell)."""
 
 
-def dynamic_pipeline(resolution: float, eps: float, steps: int, warm_tol: float = WARM_TOL,
-                     error_checks: int = 0) -> dict:
-    """Median per-stage times [ms] of the filtered dynamic scene, cycles per step, and (with
-    ``error_checks`` > 0) the largest error of the warm h against a tight solve."""
+def _dynamic_rows(resolution: float, eps: float, steps: int, warm_tol: float,
+                  error_checks: int) -> tuple[list[dict], list[float], int, int]:
+    """Per-step stage times [ms] of one filtered rollout (held-still robot, seed 0), the
+    errors of the warm h against a tight solve, the grid size and the movable samples."""
     env = PSFSafetyWrapper(gym.make(DYNAMIC), resolution=resolution, eps=eps,
                            warm_tol=warm_tol)
     env.reset(seed=0)
@@ -108,14 +109,47 @@ def dynamic_pipeline(resolution: float, eps: float, steps: int, warm_tol: float 
             errors.append(float(np.abs(pipe._solution - exact).max() / exact.max()))
         if term or trunc:
             env.reset(seed=1)
-    rows = rows[5:]  # warm-up steps
-    out = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
-    out["grid"] = env.grid.shape[0]
-    out["samples"] = int(env.samples.movable.sum())
-    out["warm_tol"] = warm_tol
-    out["max_rel_error"] = max(errors) if errors else float("nan")
+    shape, samples = env.grid.shape[0], int(env.samples.movable.sum())
     env.close()
+    return rows[5:], errors, shape, samples  # the first steps warm caches up
+
+
+def _summary(rows: list[dict], errors: list[float], grid: int, samples: int,
+             warm_tol: float) -> dict:
+    out = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
+    out.update(grid=grid, samples=samples, warm_tol=warm_tol,
+               max_rel_error=max(errors) if errors else float("nan"))
     return out
+
+
+def dynamic_pipeline(resolution: float, eps: float, steps: int, warm_tol: float = WARM_TOL,
+                     error_checks: int = 0) -> dict:
+    """Median per-stage times [ms] of the filtered dynamic scene, cycles per step, and (with
+    ``error_checks`` > 0) the largest error of the warm h against a tight solve."""
+    rows, errors, grid, samples = _dynamic_rows(resolution, eps, steps, warm_tol, error_checks)
+    return _summary(rows, errors, grid, samples, warm_tol)
+
+
+def dynamic_rounds(configs: dict, steps: int, rounds: int) -> dict:
+    """:func:`dynamic_pipeline` at 100³, ε = 0.1 for several warm starts, run round-robin.
+
+    Args:
+        configs: name -> (warm_tol, windows, shell) (see :func:`_warm_start`).
+        steps: Steps per rollout.
+        rounds: Rollouts per configuration, interleaved so that machine-load drift (and the
+            solver's load-dependent thread count) hits every configuration alike.
+
+    Returns:
+        name -> medians over all rounds' steps.
+    """
+    acc: dict = {name: ([], [], 0, 0) for name in configs}
+    for _ in range(rounds):
+        for name, (tol, windows, shell) in configs.items():
+            with _warm_start(windows, shell):
+                rows, errors, grid, samples = _dynamic_rows(0.02, 0.1, steps, tol, 1)
+            acc[name] = (acc[name][0] + rows, acc[name][1] + errors, grid, samples)
+    return {name: _summary(rows, errors, grid, samples, configs[name][0])
+            for name, (rows, errors, grid, samples) in acc.items()}
 
 
 @nb.njit(cache=True)
@@ -198,13 +232,14 @@ def main(quick: bool = False, steps: int | None = None) -> dict:
     steps = steps or (100 if quick else 400)
     figures = {"static": static_throughput(steps, 3 if quick else 5)}
     n_dyn = max(30, steps // 4)
-    for tol in WARM_TOLS:
-        figures[f"dynamic_100_eps0.1_tol{tol:g}"] = dynamic_pipeline(0.02, 0.1, n_dyn, tol, 3)
-    # Earlier warm starts at the same tolerance, same run.
-    for name, (windows, shell) in BASELINES.items():
-        with _warm_start(windows, shell):
-            figures[f"dynamic_100_eps0.1_{name}"] = dynamic_pipeline(0.02, 0.1, n_dyn,
-                                                                     WARM_TOL, 3)
+    configs = {f"dynamic_100_eps0.1_tol{tol:g}": (tol, local.ENABLED, None if not multigrid.SHELL
+                                                  else (_shell.RADIUS, _shell.PASSES,
+                                                        _shell.OMEGA))
+               for tol in WARM_TOLS}
+    # Earlier warm starts at the wrapper's tolerance, in the same rounds.
+    configs.update({f"dynamic_100_eps0.1_{name}": (WARM_TOL, windows, shell)
+                    for name, (windows, shell) in BASELINES.items()})
+    figures.update(dynamic_rounds(configs, n_dyn, 3))
     for name, res, eps in (("dynamic_50_eps0.1", 0.04, 0.1), ("dynamic_100_eps0.05", 0.02, 0.05)):
         figures[name] = dynamic_pipeline(res, eps, n_dyn)
     base = figures[f"dynamic_100_eps0.1_tol{WARM_TOLS[0]:g}"]["total"]

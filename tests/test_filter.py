@@ -868,6 +868,66 @@ def test_escape_from_an_approaching_obstacle_is_certified_over_the_hold_period()
     assert escaped >= 3 and wide >= 1
 
 
+def _line_search_reference(f, ctx, qp, v_nom):
+    # The Python loop that escape.line_search compiled into SampleCBF.scan (session 6 code).
+    from psf_gym.filter.escape import ESCAPE_SAMPLES, LINE_SEARCH_STEPS, VERIFY_TOL
+
+    rows, n = f._rows, f.n
+    demand = qp.lower[rows] - qp.A[rows, :n] @ v_nom
+    worst = np.argsort(demand)[::-1][:ESCAPE_SAMPLES]
+    worst = worst[np.linalg.norm(ctx.gradient[worst], axis=1) > 0.0]
+    if worst.size == 0:
+        return None
+    g = ctx.gradient[worst] / np.linalg.norm(ctx.gradient[worst], axis=1)[:, None]
+    groups = [[k] for k in range(worst.size)] + ([list(range(worst.size))]
+                                                  if worst.size > 1 else [])
+    lo, hi = qp.lo[:n], qp.hi[:n]
+    for grp in groups:
+        J = ctx.jacobians[worst[grp]].reshape(-1, n)
+        d = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(J.shape[0]), g[grp].reshape(-1))
+        d /= max(float(np.linalg.norm(ctx.jacobians[worst[grp[0]]] @ d)), 1e-12)
+        for base in (v_nom, f._zeros):
+            for lam in LINE_SEARCH_STEPS:
+                v = base + lam * d
+                if np.any(v < lo - 1e-12) or np.any(v > hi + 1e-12):
+                    break
+                if f.cbf.verify(ctx, qp, rows.start, f.builder.lift(v), f._margin) <= VERIFY_TOL:
+                    return np.clip(v, lo, hi)
+    return None
+
+
+def test_compiled_line_search_equals_the_python_loop(monkeypatch):
+    from psf_gym.filter import escape as escape_mod
+
+    real, seen = escape_mod.line_search, []
+
+    def checked(f, ctx, qp, v_nom):
+        want = _line_search_reference(f, ctx, qp, v_nom)
+        got = real(f, ctx, qp, v_nom)
+        seen.append(got is not None)
+        assert (got is None) == (want is None)
+        if got is not None:
+            np.testing.assert_array_equal(got, want)
+        return got
+
+    monkeypatch.setattr(escape_mod, "line_search", checked)
+    rng = np.random.default_rng(3)
+    f = SafetyFilter(ARM, SAMPLES, alpha=10.0, dt=DT)
+    # The default tolerance (the searches here all fail, as in the moving scene), then looser
+    # ones so that candidates at every step index certify.
+    for tol in (escape_mod.VERIFY_TOL, 3e-3, 3e-2, 1e3):
+        monkeypatch.setattr(escape_mod, "VERIFY_TOL", tol)
+        for speed in (0.3, 1.2):
+            for _ in range(6):
+                still = ShellField()
+                q = _safe_state(rng, still, min_h=1e-3, max_h=0.02)
+                y = ARM.positions(q, SAMPLES)[MOV]
+                towards = y[np.argmin(still.value(y))] - still.center()
+                field = ShellField(velocity=speed * towards / np.linalg.norm(towards))
+                f.filter(q, rng.uniform(-0.5, 0.5, ARM.nq) * ARM.v_max, field)
+    assert seen.count(True) >= 3 and False in seen  # certified and failed searches compared
+
+
 def test_level_keeps_h_above_it_over_the_hold_period():
     rng = np.random.default_rng(4)
     field, level, alpha = ShellField(), 0.01, 20.0

@@ -13,6 +13,7 @@ import numba as nb
 import numpy as np
 
 from psf_gym.filter.margin_kernels import candidate_all, gradient_norms
+from psf_gym.filter.qp import _lift
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -79,3 +80,28 @@ def _certify(A, lower, upper, lo, hi, x, r0, r1, scol, jac, gradient, support, d
     for j in range(v_out.shape[0]):
         v_out[j] = min(max(x[j], lo[j]), hi[j])
     return worst
+
+
+@nb.njit(cache=True, fastmath=False)
+def scan_line(base, d, steps, A, lower, upper, lo, hi, x, scol_lift, dcol, sigcol, r0, r1, scol,
+              jac, gradient, support, dbar, dt, hess, grad_bound, dhdt_lip, margin, tol, v_out):
+    """First k with v = base + steps[k]·d inside the box [lo, hi] (first n entries) and
+    :func:`exact_violation` ≤ ``tol`` at its lifted variables, or -1; stops at the first v
+    outside the box. The same v, lift and test, in the same order, as a Python loop over
+    ``steps`` (``v_out`` = that v clipped to the box)."""
+    n = base.shape[0]
+    v = np.empty(n)
+    for k in range(steps.shape[0]):
+        lam = steps[k]
+        for j in range(n):
+            v[j] = base[j] + lam * d[j]
+        for j in range(n):
+            if v[j] < lo[j] - 1e-12 or v[j] > hi[j] + 1e-12:
+                return -1
+        _lift(v, lo, hi, x, scol_lift, dcol, sigcol, 0.0)
+        if exact_violation(A, lower, upper, lo, hi, x, r0, r1, scol, jac, gradient, support,
+                           dbar, dt, hess, grad_bound, dhdt_lip, margin) <= tol:
+            for j in range(n):
+                v_out[j] = min(max(v[j], lo[j]), hi[j])
+            return k
+    return -1

@@ -17,7 +17,7 @@ from psf_gym.filter.base import (
     QPData,
     VariableLayout,
 )
-from psf_gym.filter.certify import _certify, exact_violation
+from psf_gym.filter.certify import _certify, exact_violation, scan_line
 from psf_gym.filter.margin_kernels import (
     acceleration_all,
     axis_distances,
@@ -174,6 +174,24 @@ class SampleCBF(Constraint):
             qp.A, qp.lower, qp.upper, qp.lo, qp.hi, x, row, row + self.secant.shape[0], scol,
             ctx.jacobians, ctx.gradient, self.support, self.dbar, self.dt or 0.0,
             *self._per_row(ctx), float(ctx.dhdt_lipschitz), margin))
+
+    def scan(self, ctx: FilterContext, qp: QPData, row: int, base: np.ndarray,
+             direction: np.ndarray, steps: np.ndarray, cols: tuple[int, int, int],
+             x: np.ndarray, margin: np.ndarray, tol: float, v_out: np.ndarray) -> int:
+        """First step λ of ``steps`` whose v = base + λ·direction (n,) lies in the box and
+        :meth:`verify` certifies (violation ≤ ``tol``), in one compiled call.
+
+        Stops at the first v outside the box (the steps grow). ``cols`` and ``x`` are the
+        builder's lift columns (s, δ, σ) and buffer. Returns the index of that step (v
+        clipped to the box in ``v_out``), or -1.
+        """
+        scol = qp.layout.s if (qp.layout.speed and self.dt is not None) else -1
+        hess, grad = self._per_row(ctx)
+        return int(scan_line(
+            base, direction, steps, qp.A, qp.lower, qp.upper, qp.lo, qp.hi, x, *cols, row,
+            row + self.secant.shape[0], scol, ctx.jacobians, ctx.gradient, self.support,
+            self.dbar, self.dt or 0.0, hess, grad, float(ctx.dhdt_lipschitz), margin, tol,
+            v_out))
 
     def certify(self, ctx: FilterContext, qp: QPData, row: int, x: np.ndarray,
                 margin: np.ndarray, v_out: np.ndarray) -> float:

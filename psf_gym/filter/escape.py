@@ -20,6 +20,7 @@ from psf_gym.filter.solvers import SolveStatus
 ESCAPE_ITERATIONS = 12  # margin refinements of the full-box search (see escape)
 ESCAPE_GROWTH = 0.1  # over-relaxation of those refinements
 LINE_SEARCH_STEPS = tuple(np.geomspace(0.05, 3.0, 30))  # [m/s] (see line_search)
+_STEPS = np.array(LINE_SEARCH_STEPS)
 ESCAPE_SAMPLES = 3  # samples whose gradients give the search directions
 VERIFY_TOL = 1e-6  # as in the filter: a larger violation is not certified
 
@@ -88,18 +89,15 @@ def line_search(f, ctx, qp, v_nom):
     g = ctx.gradient[worst] / np.linalg.norm(ctx.gradient[worst], axis=1)[:, None]
     groups = [[k] for k in range(worst.size)] + ([list(range(worst.size))]
                                                   if worst.size > 1 else [])
-    lo, hi = qp.lo[:n], qp.hi[:n]
+    v = np.empty(n)
     for grp in groups:
         J = ctx.jacobians[worst[grp]].reshape(-1, n)
         d = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(J.shape[0]), g[grp].reshape(-1))
         d /= max(float(np.linalg.norm(ctx.jacobians[worst[grp[0]]] @ d)), 1e-12)
         for base in (v_nom, f._zeros):  # from the command first, then from rest
-            for lam in LINE_SEARCH_STEPS:
-                v = base + lam * d
-                if np.any(v < lo - 1e-12) or np.any(v > hi + 1e-12):
-                    break
-                viol = f.cbf.verify(ctx, qp, rows.start, f.builder.lift(v),
-                                       f._margin)
-                if viol <= VERIFY_TOL:
-                    return np.clip(v, lo, hi)
+            # One compiled call per (d, base): the steps, their box test, lift and exact
+            # check (up to 240 Python-level verify calls per search otherwise, ~10 ms).
+            if f.cbf.scan(ctx, qp, rows.start, base, d, _STEPS, f.builder._cols,
+                          f.builder._x, f._margin, VERIFY_TOL, v) >= 0:
+                return v
     return None

@@ -21,7 +21,7 @@ grid cell the solver keeps the plain 3x3x3 Gauss-Seidel pass of ``relax_around``
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from psf_gym.poisson._split_io import _pos
 
@@ -143,7 +143,7 @@ def flat_cells(cells, n, m, lin, kn):
     return red, count
 
 
-@njit(cache=True, fastmath=False)
+@njit(parallel=True, cache=True, fastmath=False)
 def sor_passes(x, lin, kn, red, count, si, sj, srhs, omega, passes):
     """``passes`` red-black SOR passes over the cells listed by :func:`flat_cells`.
 
@@ -155,11 +155,12 @@ def sor_passes(x, lin, kn, red, count, si, sj, srhs, omega, passes):
         omega: Over-relaxation factor.
         passes: Number of passes (red cells, then black, each).
 
-    Cells outside the list are fixed data.
+    Cells outside the list are fixed data. All six neighbours of a cell have the other colour,
+    so the cells of one colour update independently (in parallel, bitwise the serial order).
     """
     for _ in range(passes):
         for lo, hi in ((0, red), (red, count)):
-            for c in range(lo, hi):
+            for c in prange(lo, hi):
                 p = lin[c]
                 g = (x[p - si] + x[p + si] + x[p - sj] + x[p + sj] + x[kn[c, 0]] + x[kn[c, 1]]
                      - srhs) / 6.0

@@ -627,6 +627,7 @@ def test_thread_auto_mode(monkeypatch):
     try:
         set_threads("auto")
         cores = min(len(os.sched_getaffinity(0)), numba.config.NUMBA_NUM_THREADS)
+        monkeypatch.setattr(_threads, "own_load", lambda: 0.0)  # an idle process (see below)
         monkeypatch.setattr(_threads, "_load", lambda: (0.2, 1))
         assert get_threads() == cores
         monkeypatch.setattr(_threads, "_load", lambda: (0.2, cores + 1))
@@ -641,6 +642,46 @@ def test_thread_auto_mode(monkeypatch):
             set_threads(n)
             assert get_threads() == n
             assert solve(free, s, tol=1e-8).converged
+    finally:
+        set_threads(old)
+
+
+def test_thread_auto_mode_discounts_this_process_own_load(monkeypatch):
+    """A process that keeps the cores busy itself keeps them; a busy neighbour does not."""
+    import math
+    import types
+
+    import numba
+
+    from psf_gym.poisson import _threads, get_threads, set_threads
+
+    cores = min(len(os.sched_getaffinity(0)), numba.config.NUMBA_NUM_THREADS)
+    if cores < 2:
+        pytest.skip("needs 2 cores")
+    clock = {"wall": 1000.0, "cpu": 50.0}
+    fake = types.SimpleNamespace(monotonic=lambda: clock["wall"],
+                                 process_time=lambda: clock["cpu"])
+    monkeypatch.setattr(_threads, "time", fake)
+    monkeypatch.setattr(_threads, "_own", {"wall": None, "cpu": 0.0, "avg": 0.0})
+    old = _threads.thread_mode()
+    try:
+        set_threads("auto")
+        assert _threads.own_load() == 0.0  # first call: nothing known yet
+        for _ in range(24):  # two minutes on every core, in 5 s steps
+            clock["wall"] += 5.0
+            clock["cpu"] += 5.0 * cores
+            _threads.own_load()
+        expect = cores * (1.0 - math.exp(-120.0 / _threads.LOAD_TAU))
+        assert _threads.own_load() == pytest.approx(expect, rel=1e-9)
+        # The kernel's average then shows about that much: it is this process, not others.
+        monkeypatch.setattr(_threads, "_load", lambda: (expect + 0.2, 1))
+        assert get_threads() == cores
+        # The same load average with this process idle for two minutes: someone else's.
+        for _ in range(24):
+            clock["wall"] += 5.0
+            _threads.own_load()
+        assert _threads.own_load() < 0.3
+        assert get_threads() == 1
     finally:
         set_threads(old)
 

@@ -12,12 +12,23 @@ is at most ``cores - 0.5`` (bursty neighbours idle at that instant still stall l
 with the count alone, a benchmark next to an intermittent 2-thread job had a median of 328 ms
 against 95 ms on 1 thread). With two other busy tasks on the 2 cores, 2 threads made the cold
 solve 13x slower (1300 ms vs 100 ms on 1 thread).
+
+The 1-minute load average counts this process too: a process that keeps both cores busy (a
+training loop, a benchmark) drives it to ~2 within a minute and would then lock itself out of
+its second core. :func:`own_load` therefore keeps the process's own CPU use (cores, from
+``time.process_time``) as an average with the kernel's time constant (``exp(-Δt / 60 s)``),
+and the test above applies to the load of the *other* tasks, ``recent - own_load()``.
+Measured before this correction: ``benchmarks/bench_wrapper.py --steps 400`` ran its first
+moving-scene rows on 2 threads and, about a minute in, its last ones on 1 (the field stage
+7.0 ms at the start of a run, 12.1 ms at its end).
 ``PSF_POISSON_THREADS`` (an int, or ``auto``) or :func:`set_threads` override it.
 """
 
 from __future__ import annotations
 
+import math
 import os
+import time
 from contextlib import contextmanager
 
 import numba
@@ -38,6 +49,9 @@ def _parse(value: str) -> int | str:
 
 
 _mode: int | str = _parse(os.environ.get("PSF_POISSON_THREADS", AUTO))
+LOAD_TAU = 60.0
+"""Time constant [s] of the kernel's 1-minute load average (and of :func:`own_load`)."""
+_own = {"wall": None, "cpu": 0.0, "avg": 0.0}
 
 
 def set_threads(n: int | str) -> None:
@@ -71,6 +85,25 @@ def _load() -> tuple[float, int]:
 
 
 
+def own_load() -> float:
+    """This process's CPU use [cores], averaged like the 1-minute load average.
+
+    Each call folds the CPU time used since the previous call (all threads, user + system)
+    into an exponential average with time constant :data:`LOAD_TAU`, the way the kernel
+    folds its runnable count; the first call starts it at 0 (nothing is known yet).
+    """
+    wall, cpu = time.monotonic(), time.process_time()
+    prev = _own["wall"]
+    if prev is not None and wall > prev:
+        dt = wall - prev
+        decay = math.exp(-dt / LOAD_TAU)
+        rate = (cpu - _own["cpu"]) / dt
+        _own["avg"] = _own["avg"] * decay + rate * (1.0 - decay)
+    if prev is None or wall > prev:
+        _own["wall"], _own["cpu"] = wall, cpu
+    return _own["avg"]
+
+
 def get_threads() -> int:
     """Thread count the kernels use now (``"auto"`` resolved against the current load)."""
     cap = numba.config.NUMBA_NUM_THREADS
@@ -79,9 +112,9 @@ def get_threads() -> int:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     cores = min(cores or 1, cap)
     recent, now = _load()
-    # Both: nothing else runnable right now and the last minute mostly idle (bursty neighbours
-    # that are idle at this instant would still stall the barriers of the next regions).
-    return cores if now <= cores and recent <= cores - 0.5 else 1
+    # Both: nothing else runnable right now and the last minute mostly idle apart from this
+    # process (bursty neighbours idle at this instant would still stall the next barriers).
+    return cores if now <= cores and recent - own_load() <= cores - 0.5 else 1
 
 
 def refresh() -> None:

@@ -676,6 +676,10 @@ def test_thread_auto_mode_discounts_this_process_own_load(monkeypatch):
         # The kernel's average then shows about that much: it is this process, not others.
         monkeypatch.setattr(_threads, "_load", lambda: (expect + 0.2, 1))
         assert get_threads() == cores
+        # A neighbour as busy as this process (another xdist worker, one core each): one.
+        monkeypatch.setattr(_threads, "_load", lambda: (expect + 1.0, 1))
+        assert get_threads() == 1
+        monkeypatch.setattr(_threads, "_load", lambda: (expect + 0.2, 1))
         # The same load average with this process idle for two minutes: someone else's.
         for _ in range(24):
             clock["wall"] += 5.0

@@ -17,10 +17,15 @@ The 1-minute load average counts this process too: a process that keeps both cor
 training loop, a benchmark) drives it to ~2 within a minute and would then lock itself out of
 its second core. :func:`own_load` therefore keeps the process's own CPU use (cores, from
 ``time.process_time``) as an average with the kernel's time constant (``exp(-Δt / 60 s)``),
-and the test above applies to the load of the *other* tasks, ``recent - own_load()``.
-Measured before this correction: ``benchmarks/bench_wrapper.py --steps 400`` ran its first
-moving-scene rows on 2 threads and, about a minute in, its last ones on 1 (the field stage
-7.0 ms at the start of a run, 12.1 ms at its end).
+and the test above becomes one on the load of the *other* tasks: all cores while
+``recent - own_load() <= cores - 1.5`` (on 2 cores: others below half a core; the former
+``recent <= cores - 0.5`` meant the same for a process that used about one core itself, and two
+pytest-xdist workers still see each other and keep to one thread each).
+(Before this correction ``benchmarks/bench_wrapper.py --steps 400`` crossed the threshold with
+its own load about a minute into its run, so its last rows ran on one thread.) Contention
+below the operating system is invisible here: on this shared 2-core VM a compute loop on 2
+threads ran 1.2x to 1.8x faster than on 1 at different times of one session, and at the slow
+end the 100^3 warm step was 1.06x faster on 1 thread.
 ``PSF_POISSON_THREADS`` (an int, or ``auto``) or :func:`set_threads` override it.
 """
 
@@ -114,7 +119,7 @@ def get_threads() -> int:
     recent, now = _load()
     # Both: nothing else runnable right now and the last minute mostly idle apart from this
     # process (bursty neighbours idle at this instant would still stall the next barriers).
-    return cores if now <= cores and recent - own_load() <= cores - 0.5 else 1
+    return cores if now <= cores and recent - own_load() <= cores - 1.5 else 1
 
 
 def refresh() -> None:

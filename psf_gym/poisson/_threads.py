@@ -23,9 +23,10 @@ and the test above becomes one on the load of the *other* tasks: all cores while
 pytest-xdist workers still see each other and keep to one thread each).
 (Before this correction ``benchmarks/bench_wrapper.py --steps 400`` crossed the threshold with
 its own load about a minute into its run, so its last rows ran on one thread.) Contention
-below the operating system is invisible here: on this shared 2-core VM a compute loop on 2
-threads ran 1.2x to 1.8x faster than on 1 at different times of one session, and at the slow
-end the 100^3 warm step was 1.06x faster on 1 thread.
+below the operating system is invisible here: on this shared 2-core VM, 2 threads ran the
+100^3 cold solve 1.46x faster than 1 early in session 7 (57 against 84 ms), an hour later a
+pure compute loop only 1.2x faster, and then the moving scene's warm solve was 1.06x faster on
+1 thread.
 ``PSF_POISSON_THREADS`` (an int, or ``auto``) or :func:`set_threads` override it.
 """
 

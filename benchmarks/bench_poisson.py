@@ -12,13 +12,12 @@ multigrid variants are timed round-robin so that load drift hits them alike):
   natural-layout float64 multigrid and red-black SOR (the paper's), and vs the session-3 cycle
   with 2 instead of :data:`~psf_gym.poisson.multigrid.NU_FINE` = 3 fine sweeps (``_nu2``);
 * warm update to 1e-4 from the previous 1e-6 solution after ONE obstacle or ALL obstacles moved
-  1 cm, in the dynamic-scene loop (the cached mask is the one before the move): the composite
-  update (``warm_*``: :mod:`psf_gym.poisson.composite` switched on, with the hierarchy patched
-  around the changed cells) vs the same with a rebuilt hierarchy (``hierarchy.PATCH = False``),
-  vs the solver's default path while ``composite.ENABLED`` is False (``warm_default_*``:
-  global float32 cycles, hierarchy patched around the change) and the same with the hierarchy
-  rebuilt (``warm_global_*``, session 4's default), vs float64 warm cycles and float64
-  V-cycles (both rebuilt), vs warm red-black SOR;
+  1 cm, in the dynamic-scene loop (the cached mask is the one before the move): the solver's
+  default path (``warm_*``: shell relaxation, global float32 cycles, hierarchy patched around
+  the change) vs the same with the hierarchy rebuilt (``warm_global_*``), vs float64 warm
+  cycles and float64 V-cycles (both rebuilt), vs the opt-in composite update
+  (``warm_composite_*``: :mod:`psf_gym.poisson.composite` switched on, hierarchy patched; and
+  ``warm_composite_rebuild_*``), vs warm red-black SOR;
 * the torch backend on the CPU at <= 50^3 (and at full size on CUDA when available).
 
 Also printed: the per-kernel times of one V-cycle on the finest level, the bytes one cycle moves
@@ -294,19 +293,19 @@ def main(grid: int = 100, repeats: int = 21, threads: int | str | None = None) -
         warm = {"free": free1, "spacing": spacing, "tol": 1e-4, "initial": ref.h}
         glob = {"composite_update": False}  # the solver's default while composite is off
         comp = {"composite_update": True}
-        record([(f"warm_{key}", comp, previous_state, warm),
+        record([(f"warm_{key}", glob, previous_state, warm),
+                (f"warm_composite_{key}", comp, previous_state, warm),
                 (f"warm_composite_rebuild_{key}", {**comp, "patch": False}, previous_state,
                  warm),
-                (f"warm_default_{key}", glob, previous_state, warm),
                 (f"warm_global_{key}", glob, None, warm),
                 (f"warm_global_float64_{key}", {**glob, "warm_mixed": False}, None, warm),
                 (f"warm_global_vcycle64_{key}",
                  {**glob, "mixed": False, "gamma": 1, "coarse": np.float64}, None, warm)])
-        res[f"warm_speedup_vs_global_{key}"] = (res[f"warm_global_{key}_ms"]
-                                                / res[f"warm_{key}_ms"])
-        res[f"warm_default_speedup_vs_rebuild_{key}"] = (res[f"warm_global_{key}_ms"]
-                                                         / res[f"warm_default_{key}_ms"])
-        res[f"warm_speedup_vs_rebuild_{key}"] = (res[f"warm_composite_rebuild_{key}_ms"]
+        res[f"warm_speedup_vs_rebuild_{key}"] = (res[f"warm_global_{key}_ms"]
+                                                 / res[f"warm_{key}_ms"])
+        res[f"warm_speedup_vs_composite_{key}"] = (res[f"warm_composite_{key}_ms"]
+                                                   / res[f"warm_{key}_ms"])
+        res[f"warm_speedup_vs_float64_{key}"] = (res[f"warm_global_float64_{key}_ms"]
                                                  / res[f"warm_{key}_ms"])
         res[f"warm_speedup_vs_cold_sor_{key}"] = res["cold_sor_ms"] / res[f"warm_{key}_ms"]
         res[f"warm_speedup_vs_vcycle64_{key}"] = (res[f"warm_global_vcycle64_{key}_ms"]
@@ -365,14 +364,12 @@ def _print(res: dict, repeats: int) -> None:
     print(f"cold: {res['cold_speedup_vs_nu2']:.2f}x faster than with 2 fine sweeps per cycle "
           f"(NU_FINE = 2, the session-3 cycle)")
     for key in ("one", "all"):
-        print(f"warm, {key} moved: composite update {res[f'warm_speedup_vs_global_{key}']:.2f}x "
-              f"faster than the global warm multigrid (session 4), "
-              f"{res[f'warm_speedup_vs_rebuild_{key}']:.2f}x than with a rebuilt hierarchy, "
+        print(f"warm, {key} moved: the default path is "
+              f"{res[f'warm_speedup_vs_rebuild_{key}']:.2f}x faster than with a rebuilt "
+              f"hierarchy, {res[f'warm_speedup_vs_float64_{key}']:.2f}x than float64 cycles, "
               f"{res[f'warm_speedup_vs_vcycle64_{key}']:.2f}x than float64 V-cycles, "
+              f"{res[f'warm_speedup_vs_composite_{key}']:.2f}x than the composite update, "
               f"{res[f'warm_speedup_vs_cold_sor_{key}']:.1f}x than cold SOR")
-        print(f"warm, {key} moved: default path (global cycles, hierarchy patched around the "
-              f"change) {res[f'warm_default_speedup_vs_rebuild_{key}']:.2f}x faster than with "
-              f"the hierarchy rebuilt (session 4)")
     kernels = {k[7:-3]: v for k, v in res.items() if k.startswith("kernel_") and k.endswith("_ms")}
     k64 = {k[9:-3]: v for k, v in res.items() if k.startswith("kernel64_") and k.endswith("_ms")}
     print(f"kernels of one cycle ({res['kernel_threads']} thread(s), median ms), float32 finest "

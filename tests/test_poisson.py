@@ -618,6 +618,31 @@ def test_split_load_counting_finds_what_find_changed_finds(shape, seed):
     np.testing.assert_array_equal(got, expect[:n])  # same cells, same order
 
 
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(shape=st.tuples(st.integers(1, 9), st.integers(1, 9), st.integers(1, 12)),
+       seed=st.integers(0, 2**31 - 1))
+def test_hierarchy_patch_keeps_the_split_mask_current(shape, seed):
+    from psf_gym.poisson._composite import diff_mask_par
+    from psf_gym.poisson.hierarchy import Hierarchy
+    from psf_gym.poisson.split_level import SplitFine
+
+    rng = np.random.default_rng(seed)
+    free0 = rng.random(shape) < 0.8
+    free0.flat[0] = True
+    free1 = free0 ^ (rng.random(shape) < 0.1)
+    free1.flat[0] = True
+    hier = Hierarchy(shape)
+    hier.build(free0, 0.1)
+    hier.split_fine()  # a valid split mask of free0, patched below instead of reloaded
+    idx = np.empty((free0.size, 3), dtype=np.int64)
+    count = int(diff_mask_par(free1, free0, idx))
+    hier.patch(free1, idx, count)
+    hier.build(free1, 0.1)
+    fresh = SplitFine(shape)
+    fresh.load_mask(free1)
+    np.testing.assert_array_equal(hier.split_fine().m, fresh.m)
+
+
 def test_thread_auto_mode(monkeypatch):
     import numba
 

@@ -159,6 +159,15 @@ def load_mask(dst, free):
     return count
 
 
+@njit(cache=True, fastmath=False)
+def patch_mask(dst, free, idx, count):
+    """:func:`load_mask` on the ``count`` cells ``idx`` (unpadded natural indices) only."""
+    for c in range(count):
+        i, j, k = idx[c, 0], idx[c, 1], idx[c, 2]
+        par = k & 1
+        dst[par, i + 1, j + 1, (k >> 1) + par] = 1 if free[i, j, k] else 0
+
+
 @njit(inline="always")
 def _pos(kp):
     # padded natural k -> (half, index): k = kp - 1 = 2q -> (0, q); k = 2p - 1 -> (1, p)

@@ -21,6 +21,7 @@ import numpy as np
 
 from psf_gym.poisson import _coarsen as co
 from psf_gym.poisson import _extrap as ex
+from psf_gym.poisson import _split_io as sio
 from psf_gym.poisson import _stencil as st
 from psf_gym.poisson import _warm as wk
 from psf_gym.poisson._fold import build as build_fold
@@ -272,7 +273,11 @@ class Hierarchy:
 
             self._pending.extend(window_boxes(idx[:count], self.shape, margin=0))
         self._coarse_ok = False
-        self._split_ok = False
+        if self._split is not None and self._split_ok:
+            # (One pass over the changed cells instead of reloading the whole split mask.)
+            sio.patch_mask(self._split.m, free, idx, count)
+        else:
+            self._split_ok = False
 
     def invalidate(self) -> None:
         """Forget the cached free set so that the next :meth:`build` rebuilds every level."""

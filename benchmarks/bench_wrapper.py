@@ -73,9 +73,14 @@ def static_throughput(steps: int, repeats: int) -> dict:
 
 
 @contextmanager
-def _warm_start(windows: bool, shell: tuple[int, int, float] | None):
-    """Temporarily switch to an earlier warm start: the windowed update on/off and the shell
-    relaxation's (radius, passes, ω), or None for no shell."""
+def _warm_start(variant: tuple | None):
+    """Temporarily switch to an earlier warm start ``(windows, shell)``: the windowed update
+    on/off and the shell relaxation's (radius, passes, ω), or None for no shell; ``variant``
+    None keeps the solver's defaults."""
+    if variant is None:
+        yield
+        return
+    windows, shell = variant
     saved = (local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA)
     local.ENABLED, multigrid.SHELL = windows, shell is not None
     if shell is not None:
@@ -134,7 +139,7 @@ def dynamic_rounds(configs: dict, steps: int, rounds: int) -> dict:
     """:func:`dynamic_pipeline` at 100³, ε = 0.1 for several warm starts, run round-robin.
 
     Args:
-        configs: name -> (warm_tol, windows, shell) (see :func:`_warm_start`).
+        configs: name -> (warm_tol, variant) (see :func:`_warm_start`).
         steps: Steps per rollout.
         rounds: Rollouts per configuration, interleaved so that machine-load drift (and the
             solver's load-dependent thread count) hits every configuration alike.
@@ -144,8 +149,8 @@ def dynamic_rounds(configs: dict, steps: int, rounds: int) -> dict:
     """
     acc: dict = {name: ([], [], 0, 0) for name in configs}
     for _ in range(rounds):
-        for name, (tol, windows, shell) in configs.items():
-            with _warm_start(windows, shell):
+        for name, (tol, variant) in configs.items():
+            with _warm_start(variant):
                 rows, errors, grid, samples = _dynamic_rows(0.02, 0.1, steps, tol, 1)
             acc[name] = (acc[name][0] + rows, acc[name][1] + errors, grid, samples)
     return {name: _summary(rows, errors, grid, samples, configs[name][0])
@@ -232,13 +237,10 @@ def main(quick: bool = False, steps: int | None = None) -> dict:
     steps = steps or (100 if quick else 400)
     figures = {"static": static_throughput(steps, 3 if quick else 5)}
     n_dyn = max(30, steps // 4)
-    configs = {f"dynamic_100_eps0.1_tol{tol:g}": (tol, local.ENABLED, None if not multigrid.SHELL
-                                                  else (_shell.RADIUS, _shell.PASSES,
-                                                        _shell.OMEGA))
-               for tol in WARM_TOLS}
+    configs = {f"dynamic_100_eps0.1_tol{tol:g}": (tol, None) for tol in WARM_TOLS}
     # Earlier warm starts at the wrapper's tolerance, in the same rounds.
-    configs.update({f"dynamic_100_eps0.1_{name}": (WARM_TOL, windows, shell)
-                    for name, (windows, shell) in BASELINES.items()})
+    configs.update({f"dynamic_100_eps0.1_{name}": (WARM_TOL, variant)
+                    for name, variant in BASELINES.items()})
     figures.update(dynamic_rounds(configs, n_dyn, 3))
     for name, res, eps in (("dynamic_50_eps0.1", 0.04, 0.1), ("dynamic_100_eps0.05", 0.02, 0.05)):
         figures[name] = dynamic_pipeline(res, eps, n_dyn)

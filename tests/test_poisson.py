@@ -680,9 +680,11 @@ def test_thread_auto_mode_discounts_this_process_own_load(monkeypatch):
 
     from psf_gym.poisson import _threads, get_threads, set_threads
 
-    cores = min(len(os.sched_getaffinity(0)), numba.config.NUMBA_NUM_THREADS)
-    if cores < 2:
-        pytest.skip("needs 2 cores")
+    # Two cores whatever this machine has: the rule is about the core count, not the host.
+    cores = 2
+    monkeypatch.setattr(numba.config, "NUMBA_NUM_THREADS", max(cores,
+                                                               numba.config.NUMBA_NUM_THREADS))
+    monkeypatch.setattr(_threads.os, "sched_getaffinity", lambda pid: {0, 1})
     clock = {"wall": 1000.0, "cpu": 50.0}
     fake = types.SimpleNamespace(monotonic=lambda: clock["wall"],
                                  process_time=lambda: clock["cpu"])

@@ -97,7 +97,7 @@ def line_search(f, ctx, qp, v_nom):
         for base in (v_nom, f._zeros):  # from the command first, then from rest
             # One compiled call per (d, base): the steps, their box test, lift and exact
             # check (up to 240 Python-level verify calls per search otherwise, ~10 ms).
-            if f.cbf.scan(ctx, qp, rows.start, base, d, _STEPS, f.builder._cols,
-                          f.builder._x, f._margin, VERIFY_TOL, v) >= 0:
+            if f.cbf.scan(ctx, qp, rows.start, base, d, _STEPS, *f.builder.lift_target,
+                          f._margin, VERIFY_TOL, v) >= 0:
                 return v
     return None

@@ -130,6 +130,12 @@ class QPBuilder:
         np.negative(v_nominal, out=qp.f[:self.layout.n])
         return qp
 
+    @property
+    def lift_target(self) -> tuple[tuple[int, int, int], np.ndarray]:
+        """((s, δ, σ) columns, the shared variable buffer) that :meth:`lift` writes, for
+        compiled callers that lift many candidates themselves (``SampleCBF.scan``)."""
+        return self._cols, self._x
+
     def lift(self, v: np.ndarray, delta: float = 0.0) -> np.ndarray:
         """Variables [v | s | δ | σ=0] of a joint velocity, s = max_j |v_j|/v̄_j (shared buffer)."""
         qp = self.qp

@@ -15,6 +15,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from psf_gym.poisson._planes import plane_offsets
+
 
 class Extrapolation(NamedTuple):
     """Blocked cells next to free ones and their sources (flat padded indices).
@@ -79,9 +81,7 @@ def _lists(m, th):
     e4 = np.zeros(1)
     for i in prange(n0):  # prange indices are unsigned: i +- 1 needs a signed i
         counts[i] = _plane(m, th, np.int64(i), 0, e1, e2, e3, e4, False)
-    offsets = np.zeros(n0 + 1, np.int64)
-    for i in range(n0):
-        offsets[i + 1] = offsets[i] + counts[i]
+    offsets = plane_offsets(counts)
     k = offsets[n0]
     dst = np.empty(k, np.int64)
     src = np.zeros((k, 6), np.int64)

@@ -18,6 +18,8 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from psf_gym.poisson._planes import plane_offsets
+
 
 class Fold(NamedTuple):
     """Blocked coarse cells that receive restricted residual (flat padded indices).
@@ -81,9 +83,7 @@ def _lists(m, mc):
     e2 = np.zeros((1, 6), np.int64)
     for i in prange(1, n0 - 1):  # prange indices are unsigned: keep i signed
         counts[i] = _plane(m, mc, np.int64(i), 0, e1, e2, e1, False)
-    offsets = np.zeros(n0 + 1, np.int64)
-    for i in range(n0):
-        offsets[i + 1] = offsets[i] + counts[i]
+    offsets = plane_offsets(counts)
     k = offsets[n0]
     dst = np.empty(k, np.int64)
     nbr = np.zeros((k, 6), np.int64)

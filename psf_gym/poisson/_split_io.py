@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from psf_gym.poisson._planes import plane_offsets
+
 
 @njit(inline="always", fastmath=False)
 def _load_cell(v, free, lo, clamp):
@@ -107,9 +109,7 @@ def gather_changed(src, m, counts, idx):
         counts: (n0,) per-plane counts; their sum must fit in ``idx``.
         idx: (cap, 3) int64 output.
     """
-    offs = np.zeros(counts.shape[0] + 1, np.int64)
-    for i in range(counts.shape[0]):
-        offs[i + 1] = offs[i] + counts[i]
+    offs = plane_offsets(counts)
     for i in prange(src.shape[0]):
         if counts[i] == 0:
             continue

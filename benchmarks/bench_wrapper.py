@@ -5,9 +5,11 @@ same adversarial nominal actions), and their ratio. Dynamic scene: the whole per
 pipeline (occupancy + buffer + warm Poisson update + interior grading and ∂h/∂t + QP)
 broken down by stage, at the 100³ grid with ε = 0.1 for several warm tolerances (same run,
 ratio against 1e-4, the wrapper's default before session 6; with the largest error of the
-warm h against a tight solve of the same free set, relative to max h), with session 6's warm
-start (the windowed update of ``psf_gym.poisson.local`` switched on, the shell relaxation at
-radius 6, 10 passes, ω 1.4), with session 5's (windows, no shell: ``multigrid.SHELL = False``),
+warm h against a tight solve of the same free set, relative to max h), with session 7's warm
+start (a float64 base with float32 corrections instead of the float32 loose update of
+``psf_gym.poisson.mixed.solve_loose``: ``mixed.LOOSE = False``), with session 6's (the
+windowed update of ``psf_gym.poisson.local`` switched on, the shell relaxation at radius 6,
+10 passes, ω 1.4), with session 5's (windows, no shell: ``multigrid.SHELL = False``),
 and at 50³ and at ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3). Medians over the steps
 of a rollout; the 100³ rows at ε = 0.1 run three rollouts each, round-robin, so that load drift
 (and the solver's load-dependent thread count) hits them alike. Then the field stage alone
@@ -31,7 +33,7 @@ import psf_gym.envs  # noqa: F401
 from psf_gym.envs import ENV_IDS
 from psf_gym.field import SafetyFunction
 from psf_gym.interior import INTERIOR_LAYERS, _fill, _first_free_mean, extend_interior
-from psf_gym.poisson import _shell, local, multigrid, solve
+from psf_gym.poisson import _shell, local, mixed, multigrid, solve
 from psf_gym.wrappers import PSFSafetyWrapper
 from psf_gym.wrappers.psf_safety import WARM_TOL
 
@@ -74,25 +76,30 @@ def static_throughput(steps: int, repeats: int) -> dict:
 
 @contextmanager
 def _warm_start(variant: tuple | None):
-    """Temporarily switch to an earlier warm start ``(windows, shell)``: the windowed update
-    on/off and the shell relaxation's (radius, passes, ω), or None for no shell; ``variant``
-    None keeps the solver's defaults."""
+    """Temporarily switch to an earlier warm start ``(windows, shell, loose)``: the windowed
+    update on/off, the shell relaxation's (radius, passes, ω) or None for no shell, and the
+    float32 loose warm update (``mixed.LOOSE``) on/off; ``variant`` None keeps the solver's
+    defaults."""
     if variant is None:
         yield
         return
-    windows, shell = variant
-    saved = (local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA)
-    local.ENABLED, multigrid.SHELL = windows, shell is not None
+    windows, shell, loose = variant
+    saved = (local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA,
+             mixed.LOOSE)
+    local.ENABLED, multigrid.SHELL, mixed.LOOSE = windows, shell is not None, loose
     if shell is not None:
         _shell.RADIUS, _shell.PASSES, _shell.OMEGA = shell
     try:
         yield
     finally:
-        local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA = saved
+        (local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA,
+         mixed.LOOSE) = saved
 
 
-BASELINES = {"session6": (True, (6, 10, 1.4)), "noshell": (True, None)}
-"""Earlier warm starts timed in the same run: session 6's default, session 5's (no shell)."""
+BASELINES = {"session7": (False, (8, 6, 1.3), False), "session6": (True, (6, 10, 1.4), False),
+             "noshell": (True, None, False)}
+"""Earlier warm starts timed in the same run: session 7's default (the float64 base with a
+float32 correction), session 6's, session 5's (no shell)."""
 
 
 def _dynamic_rows(resolution: float, eps: float, steps: int, warm_tol: float,

@@ -109,6 +109,53 @@ def test_warm_start_far_off_and_after_a_move(mixed_warm, monkeypatch):
     assert len(warm_calls) == (3 if mixed_warm else 0)
 
 
+def test_loose_warm_update_runs_on_float32_with_an_exact_residual(monkeypatch):
+    """tol >= SWITCH_REL: float32 cycles on a float32 copy of ``initial``, no refinement."""
+    calls = []
+    real = mixed.refine
+    monkeypatch.setattr(mixed, "refine", lambda *a: calls.append(a[2]) or real(*a))
+    free0, s = scene(28)
+    free1, _ = scene(28, offset=0.5 / 28)
+    ref = direct_solve(free1, s)
+    cold = solve(free0, s, tol=1e-6)
+    tol = 3.0 * mixed.SWITCH_REL
+    outs = {}
+    for loose in (True, False):
+        monkeypatch.setattr(mixed, "LOOSE", loose)
+        solve(free0, s, initial=cold.h, tol=1e-6)  # the cached mask: the one before the move
+        calls.clear()
+        out = outs[loose] = solve(free1, s, initial=cold.h, tol=tol)
+        assert out.converged and out.residual <= tol
+        assert out.residual == pytest.approx(residual_rel(out.h, free1, s, -1.0), rel=1e-9)
+        assert np.all(out.h[~free1] == 0.0) and np.all(np.isfinite(out.h))
+        assert len(calls) == (0 if loose else 1)
+    # The answer is the float64 copy of the float32 iterate, as good as the float64 base's.
+    h = outs[True].h
+    np.testing.assert_array_equal(h.astype(np.float32).astype(np.float64), h)
+    assert outs[True].iterations <= outs[False].iterations
+    err = {k: np.max(np.abs(o.h - ref)) for k, o in outs.items()}
+    assert err[True] <= 1.1 * err[False] + 1e-6 * ref.max()
+
+
+def test_loose_warm_update_falls_back_to_refinement(monkeypatch):
+    """If the exact test of the float32 answer misses tol, refinement goes on from it."""
+    from psf_gym.poisson import _split_mixed as km
+
+    free0, s = scene(24)
+    free1, _ = scene(24, offset=0.5 / 24)
+    cold = solve(free0, s, tol=1e-6)
+    real = km.residual_store
+    monkeypatch.setattr(km, "residual_store", lambda *a: real(*a) * 1e6)  # a failed test
+    calls = []
+    real_refine = mixed.refine
+    monkeypatch.setattr(mixed, "refine", lambda *a: calls.append(a[2]) or real_refine(*a))
+    tol = 3.0 * mixed.SWITCH_REL
+    out = solve(free1, s, initial=cold.h, tol=tol)
+    assert len(calls) == 1 and calls[0].dtype == np.float32
+    assert out.converged and out.residual <= tol
+    assert out.residual == pytest.approx(residual_rel(out.h, free1, s, -1.0), rel=1e-9)
+
+
 def test_mixed_kernels_defect_and_add():
     from psf_gym.poisson import _extrap as ex
     from psf_gym.poisson import _split_io as sio
@@ -168,6 +215,12 @@ def test_mixed_kernels_defect_and_add():
         h4 = np.empty(shape)
         assert r3 == ref_sum.residual_store(bc, h4)
         np.testing.assert_array_equal(h3, h4)
+    # The loose warm update's store: bitwise the fused sum with a zero correction.
+    zero = base.twin()
+    h5, h6 = np.full(shape, np.nan), np.full(shape, np.nan)
+    r5 = km.residual_store(base.x, base.m, bc, 1 / s**2, h5)
+    assert r5 == km.sum_residual_store(base.x, zero.x, base.m, bc, 1 / s**2, h6)
+    np.testing.assert_array_equal(h5, h6)
     # Assigning prolongation = zeroing + adding.
     coarse.x[...] = rng.normal(size=coarse.x.shape)
     coarse.ext = ex.build(coarse.m, coarse.th)

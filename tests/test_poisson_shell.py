@@ -92,3 +92,22 @@ def test_first_warm_cycle_removes_more_residual_with_the_shell(monkeypatch):
     for shell in (False, True):
         err = np.abs(out[shell].h - exact).max() / exact.max()
         assert err < 0.05
+
+
+def test_loose_warm_update_uses_the_smaller_shell(monkeypatch):
+    from psf_gym.poisson import mixed
+
+    n = 48
+    free0, free1 = _scene(n, 0.0), _scene(n, 0.5 / n)
+    ref = poisson.solve(free0, 1.0 / n, tol=1e-8)
+    radii = []
+    real = _shell.dilate
+    monkeypatch.setattr(_shell, "dilate", lambda *a: radii.append(a[3]) or real(*a))
+    for tol, loose, radius in ((3e-3, True, _shell.LOOSE_RADIUS), (1e-4, True, _shell.RADIUS),
+                               (3e-3, False, _shell.RADIUS)):
+        monkeypatch.setattr(mixed, "LOOSE", loose)
+        poisson.solve(free0, 1.0 / n, tol=1e-8, initial=ref.h)
+        radii.clear()
+        out = poisson.solve(free1, 1.0 / n, tol=tol, initial=ref.h)
+        assert radii == [radius] and out.converged and out.residual <= tol
+    assert _shell.LOOSE_RADIUS < _shell.RADIUS and _shell.LOOSE_PASSES < _shell.PASSES

@@ -40,7 +40,15 @@ OMEGA = 1.3
 """Over-relaxation factor of the passes (radius 8, 10 passes: ω 1.3 7.4e-5, 1.4 9.3e-5, 1.5
 1.1e-4 after two cycles; radius 10, 6 passes, ω 1.0 1.3e-4)."""
 MAX_WORK = 0.5
-"""Largest ``PASSES x shell cells`` per grid cell for which the passes run."""
+"""Largest ``passes x shell cells`` per grid cell for which the passes run."""
+LOOSE_RADIUS = 6
+LOOSE_PASSES = 4
+"""Shell of the loose warm update (:func:`.mixed.solve_loose`, ``tol`` >= 1e-3: the moving-scene
+wrapper's 3e-3 in one cycle). Replaying 80 recorded steps of the moving scene at 100³ (two
+seeds, each step warm-started from the previous one's answer), the largest residual after
+one cycle: radius 8 with 6 passes 1.20e-3, radius 6 with 4 passes 1.73e-3, radius 5 with 4
+passes 2.39e-3, radius 4 with 4 passes 3.79e-3 (29 steps above 3e-3); per solve, same
+process, 2 threads, 228 solves each: 16.6 ms (radius 8) against 15.3 ms (radius 6, 4 passes)."""
 
 
 @njit(cache=True, fastmath=False)
@@ -174,23 +182,30 @@ class Shell:
     def __init__(self, shape: tuple[int, int, int]):
         self.mark = np.zeros(tuple(n + 2 for n in shape), dtype=np.uint8)
         size = int(np.prod(shape))
-        cap = max(64, int(MAX_WORK * size / PASSES) + 1)
+        self._size = size
+        cap = max(64, int(MAX_WORK * size / min(PASSES, LOOSE_PASSES)) + 1)
         self.cells = np.empty((cap, 3), dtype=np.int64)
         self.lin = np.empty(cap, dtype=np.int64)
         self.kn = np.empty((cap, 2), dtype=np.int64)
 
     def relax(self, x: np.ndarray, m: np.ndarray, bc: float, s2: float, idx: np.ndarray,
-              count: int) -> bool:
+              count: int, loose: bool = False) -> bool:
         """Relax the shell around ``idx[:count]`` in the split iterate ``x``.
+
+        Args:
+            loose: Use the loose update's shell (:data:`LOOSE_RADIUS`, :data:`LOOSE_PASSES`)
+                instead of :data:`RADIUS`, :data:`PASSES`.
 
         Returns:
             False when the shell is too large for :data:`MAX_WORK` (nothing changed).
         """
-        n = int(dilate(idx, count, self.mark, RADIUS, self.cells))
-        unmark(self.mark, self.cells, n if n >= 0 else len(self.cells))
+        radius, passes = (LOOSE_RADIUS, LOOSE_PASSES) if loose else (RADIUS, PASSES)
+        cells = self.cells[: max(64, int(MAX_WORK * self._size / passes) + 1)]
+        n = int(dilate(idx, count, self.mark, radius, cells))
+        unmark(self.mark, cells, n if n >= 0 else len(cells))
         if n < 0:
             return False
-        red, free = flat_cells(self.cells, n, m, self.lin, self.kn)
+        red, free = flat_cells(cells, n, m, self.lin, self.kn)
         si, sj = x.shape[2] * x.shape[3], x.shape[3]
-        sor_passes(x.reshape(-1), self.lin, self.kn, red, free, si, sj, s2 * bc, OMEGA, PASSES)
+        sor_passes(x.reshape(-1), self.lin, self.kn, red, free, si, sj, s2 * bc, OMEGA, passes)
         return True

@@ -11,7 +11,9 @@ the storage type of their inputs:
   with the float64 residual norm of that sum (the formula of ``_split.residual_store_par``):
   the answer and its stopping test in one pass, without materializing the split sum;
 * :func:`add_into`: ``x + e`` in float64 into the float64 finest level, only needed when a
-  further refinement round starts from that sum.
+  further refinement round starts from that sum;
+* :func:`residual_store`: ``h = x`` (a float32 iterate, the loose warm update of
+  :func:`.mixed.solve_loose`) in float64, fused with the float64 residual norm of that ``h``.
 
 Constant forcing only (the PSF case); ghost and blocked entries of ``x`` and ``e`` hold 0.
 """
@@ -167,6 +169,54 @@ def sum_residual_store(x, e, m, bc, inv_s2, h):
         sq = np.zeros(nh)
         for j in range(1, x.shape[2] - 1):
             _sum_rows(x, e, m, bc, inv_s2, h, i, j, sq)
+        for q in range(nh):
+            acc += sq[q]
+    return acc
+
+
+@njit(inline="always", fastmath=False)
+def _store_rows(x, m, bc, inv_s2, h, i, j, sq):
+    # ``_sum_rows`` with e = 0: the float64 residual of the float64 values of x.
+    n2 = h.shape[2]
+    for q in range(x.shape[3] - 1):
+        p = q + 1
+        ve = _f64(x[0, i, j, q])
+        vo = _f64(x[1, i, j, p])
+        lap_e = (_f64(x[0, i - 1, j, q]) + _f64(x[0, i + 1, j, q]) + _f64(x[0, i, j - 1, q])
+                 + _f64(x[0, i, j + 1, q]) + _f64(x[1, i, j, q]) + vo
+                 - 6.0 * ve) * inv_s2
+        lap_o = (_f64(x[1, i - 1, j, p]) + _f64(x[1, i + 1, j, p]) + _f64(x[1, i, j - 1, p])
+                 + _f64(x[1, i, j + 1, p]) + ve + _f64(x[0, i, j, p])
+                 - 6.0 * vo) * inv_s2
+        re = m[0, i, j, q] * (bc - lap_e)
+        ro = m[1, i, j, p] * (bc - lap_o)
+        sq[q] += re * re + ro * ro
+        h[i - 1, j - 1, 2 * q] = ve
+        if 2 * q + 1 < n2:
+            h[i - 1, j - 1, 2 * q + 1] = vo
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def residual_store(x, m, bc, inv_s2, h):
+    """``h = x`` (float64, natural layout) and the squared float64 residual norm of that ``h``.
+
+    Args:
+        x: (2, n0+2, n1+2, nh+1) split iterate (float32 or float64).
+        m: Same-shape uint8 split mask.
+        bc: Constant forcing [unit of h / m^2].
+        inv_s2: 1 / spacing^2 [1/m^2].
+        h: (n0, n1, n2) float64 output.
+
+    Returns:
+        ``||bc - A h||_2^2`` over the free cells: bitwise :func:`sum_residual_store` with a
+        zero correction (same formula and order).
+    """
+    nh = x.shape[3] - 1
+    acc = 0.0
+    for i in prange(1, x.shape[1] - 1):
+        sq = np.zeros(nh)
+        for j in range(1, x.shape[2] - 1):
+            _store_rows(x, m, bc, inv_s2, h, i, j, sq)
         for q in range(nh):
             acc += sq[q]
     return acc

@@ -20,7 +20,9 @@ of ~1e-4 relative on the 100^3 benchmark. Hence iterative refinement (constant f
 
 Every residual the solver reports or stops on is therefore the float64 relative residual of
 the float64 array it returns. A warm start (:data:`WARM`) skips step 1: its base is the float64
-``initial``.
+``initial``. A warm start with a loose ``tol`` (>= :data:`SWITCH_REL`, the moving-scene
+wrapper's 3e-3; :data:`LOOSE`) needs no refinement at all: :func:`solve_loose` runs step 1 on a
+float32 copy of ``initial`` and returns it in float64 after one fused exact test.
 """
 
 from __future__ import annotations
@@ -51,6 +53,14 @@ residual is at most this: ~10x above its floor (~1e-4 on the 100^3 obstacle-free
 its cycles still reduce at the full multigrid rate."""
 STALL = 0.5
 """Phase 1 also ends when a cycle reduces its residual by less than this factor."""
+LOOSE = True
+"""Warm starts with ``tol >= SWITCH_REL`` run :func:`solve_loose` (False: :func:`refine` from
+the float64 ``initial``, the baseline)."""
+
+
+def loose_warm(tol: float) -> bool:
+    """Whether a warm start to ``tol`` runs :func:`solve_loose`."""
+    return LOOSE and tol >= SWITCH_REL
 
 
 def _diverged(omega: float) -> SolverError:
@@ -79,6 +89,42 @@ def solve_cold(prob: Problem, hier: Hierarchy, omega: float, max_iter: int):
     if not math.isfinite(rel):
         raise _diverged(omega)
     # ``rel`` is a float32-arithmetic estimate: the exact test is the defect's, in refine.
+    return refine(prob, hier, base.x, omega, it, max_iter)
+
+
+def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter: int):
+    """Warm solve to a loose ``tol`` (>= :data:`SWITCH_REL`) on a float32 base iterate.
+
+    The caller has loaded ``initial`` into ``hier.split_twin(0)`` (float32) and relaxed it
+    around the changed cells. The cycles run on that iterate with the constant right-hand side
+    (as in phase 1 of :func:`solve_cold`: no float64 base, no defect pass, no right-hand-side
+    stream in the sweeps), and the answer is stored in float64 fused with its exact float64
+    residual (:func:`._split_mixed.residual_store`). ``tol`` sits >= 10x above float32's floor
+    (~1e-4), so that test passes in practice; if it does not, :func:`refine` goes on from
+    the float32 iterate.
+
+    Returns:
+        (h (nx, ny, nz) float64, relative residual of h, cycles, converged).
+    """
+    from psf_gym.poisson.multigrid import NU_FINE, _correction_cycle
+
+    base = hier.split_twin(0)
+    levels = [base, *hier.levels[1:]]
+    bc = prob.fconst
+    r2 = base.restrict_residual(base.dummy, bc, True, levels[1])
+    rel, prev = math.sqrt(r2) / prob.fnorm, math.inf
+    while rel > prob.tol and it < max_iter and rel < STALL * prev:
+        refresh_threads()
+        _correction_cycle(levels, 1, omega)
+        r2 = base.correct_smooth_restrict(levels[1], base.dummy, bc, True, omega, NU_FINE)
+        prev, rel, it = rel, math.sqrt(r2) / prob.fnorm, it + 1
+    if not math.isfinite(rel):
+        raise _diverged(omega)
+    # ``rel`` is a float32-arithmetic estimate; the exact test rides on the store.
+    h = np.empty(prob.shape)
+    rel = math.sqrt(km.residual_store(base.x, base.m, bc, 1.0 / base.s2, h)) / prob.fnorm
+    if rel <= prob.tol or it >= max_iter:
+        return h, rel, it, rel <= prob.tol
     return refine(prob, hier, base.x, omega, it, max_iter)
 
 

@@ -15,8 +15,9 @@ The finest level runs in the red-black split layout (:mod:`.split_level`, contig
 loops, ~1.3-1.8x faster per cycle than the natural layout; same iterates up to rounding).
 Level 1 runs a W-cycle (:data:`COARSE_GAMMA`). A solve with constant forcing runs float32
 cycles on the finest level (cold: from the FMG start; warm: corrections of the float64
-``initial``) and assembles the answer by float64 iterative refinement (:mod:`.mixed`); the
-reported residual is always the float64 residual of the returned ``h``.
+``initial``, or, for a loose ``tol``, the cycles on a float32 copy of it) and assembles the
+answer by float64 iterative refinement (:mod:`.mixed`); the reported residual is always the
+float64 residual of the returned ``h``.
 """
 
 from __future__ import annotations
@@ -144,7 +145,8 @@ def _full_multigrid(levels: list, b0, bc: float, const: bool, omega: float) -> f
 
 
 def _relax_changed(prob: Problem, nat: Level, fine, b0, bc: float, const: bool,
-                   counts: np.ndarray | None = None, hier: Hierarchy | None = None) -> None:
+                   counts: np.ndarray | None = None, hier: Hierarchy | None = None,
+                   loose: bool = False) -> None:
     # Only worth it for a few changed cells: a generic initial (say zeros) changes them all.
     # ``counts``: per-plane change counts from the split load (then no serial full scan).
     cap = max(64, int(np.prod(prob.shape)) // 50)
@@ -162,7 +164,7 @@ def _relax_changed(prob: Problem, nat: Level, fine, b0, bc: float, const: bool,
         # removes much more of the warm start's residual.
         if hier.shell is None:
             hier.shell = Shell(prob.shape)
-        if hier.shell.relax(fine.x, fine.m, bc, fine.s2, idx, count):
+        if hier.shell.relax(fine.x, fine.m, bc, fine.s2, idx, count, loose):
             return
     fine.relax_around(b0, bc, const, idx, count)
 
@@ -239,7 +241,13 @@ def solve_multigrid(
         b0, bc = fine.b, 0.0
         fine.load(fine.b, prob.forcing)
     h = np.empty(prob.shape)
+    use_mixed = (const and fine is not nat and len(levels) > 1 and max_iter > 0
+                 and mixed.ENABLED and prob.fnorm > 0.0)
+    # A loose warm tolerance runs on a float32 copy of ``initial`` (see mixed.solve_loose).
+    loose = (use_mixed and prob.initial is not None and not loaded
+             and mixed.loose_warm(prob.tol))
     if prob.initial is not None:
+        target = hier.split_twin(0) if loose else fine
         if loaded:
             if fine is not nat:
                 # The windowed update left its iterate in the natural-layout level 0.
@@ -247,21 +255,23 @@ def solve_multigrid(
             counts, bad = None, 0  # try_local checked ``initial`` already
         elif fine is not nat:
             counts = np.empty(prob.shape[0], dtype=np.int64)
-            bad = int(load_counting(fine.x, prob.initial, fine.m, counts))
+            bad = int(load_counting(target.x, prob.initial, target.m, counts))
         else:
             counts, bad = None, fine.load(fine.x, prob.initial)
         if bad:
             raise bad_initial_error(bad)
         # Also after a failed windowed update: ``initial`` may come from another mask than the
         # cached one, and its zero pattern shows where.
-        _relax_changed(prob, nat, fine, b0, bc, const, counts, hier)
+        _relax_changed(prob, nat, target, b0, bc, const, counts, hier, loose)
     if prob.fnorm == 0.0:
         # f = 0 on the free set: the unique solution is h = 0.
         h.fill(0.0)
         return h, 0.0, 0, True
-    if const and fine is not nat and len(levels) > 1 and max_iter > 0 and mixed.ENABLED:
+    if use_mixed:
         if prob.initial is None:
             return mixed.solve_cold(prob, hier, omega, max_iter)
+        if loose:
+            return mixed.solve_loose(prob, hier, omega, iterations, max_iter)
         if mixed.WARM:
             return mixed.refine(prob, hier, fine.x, omega, iterations, max_iter)
     r2 = None

@@ -92,7 +92,7 @@ def test_warm_start_far_off_and_after_a_move(mixed_warm, monkeypatch):
     monkeypatch.setattr(mixed, "WARM", mixed_warm)
     calls = []
     real = mixed.refine
-    monkeypatch.setattr(mixed, "refine", lambda *a: calls.append(a[2]) or real(*a))
+    monkeypatch.setattr(mixed, "refine", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
     free0, s = scene(28)
     free1, _ = scene(28, offset=0.5 / 28)
     ref = direct_solve(free1, s)
@@ -113,7 +113,7 @@ def test_loose_warm_update_runs_on_float32_with_an_exact_residual(monkeypatch):
     """tol >= SWITCH_REL: float32 cycles on a float32 copy of ``initial``, no refinement."""
     calls = []
     real = mixed.refine
-    monkeypatch.setattr(mixed, "refine", lambda *a: calls.append(a[2]) or real(*a))
+    monkeypatch.setattr(mixed, "refine", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
     free0, s = scene(28)
     free1, _ = scene(28, offset=0.5 / 28)
     ref = direct_solve(free1, s)
@@ -148,12 +148,38 @@ def test_loose_warm_update_falls_back_to_refinement(monkeypatch):
     monkeypatch.setattr(km, "residual_store", lambda *a: real(*a) * 1e6)  # a failed test
     calls = []
     real_refine = mixed.refine
-    monkeypatch.setattr(mixed, "refine", lambda *a: calls.append(a[2]) or real_refine(*a))
+    monkeypatch.setattr(mixed, "refine", lambda *a, **k: calls.append(a[2]) or real_refine(*a, **k))
     tol = 3.0 * mixed.SWITCH_REL
     out = solve(free1, s, initial=cold.h, tol=tol)
     assert len(calls) == 1 and calls[0].dtype == np.float32
     assert out.converged and out.residual <= tol
     assert out.residual == pytest.approx(residual_rel(out.h, free1, s, -1.0), rel=1e-9)
+
+
+@pytest.mark.parametrize("mixed_on", [True, False])
+@pytest.mark.parametrize("tol", [1e-4, 3e-3])
+def test_a_warm_start_worse_than_none_is_dropped(tol, mixed_on, monkeypatch):
+    """A finite but huge ``initial`` (beyond float32, or whose squared residual overflows
+    float64) is a warm start worse than h = 0: the solve starts cold instead of stopping as
+    diverged."""
+    monkeypatch.setattr(mixed, "ENABLED", mixed_on)
+    free, s = scene(36)
+    ref = direct_solve(free, s)
+    calls = []
+    real = mixed.solve_cold
+    monkeypatch.setattr(mixed, "solve_cold", lambda *a: calls.append(1) or real(*a))
+    for big in (1e30, -1e300, 1e300):
+        calls.clear()
+        out = solve(free, s, initial=np.where(free, big, 0.0), tol=tol)
+        assert out.converged and out.residual <= tol
+        assert out.residual == pytest.approx(residual_rel(out.h, free, s, -1.0), rel=1e-9)
+        assert np.all(out.h[~free] == 0.0) and np.all(np.isfinite(out.h))
+        assert np.max(np.abs(out.h - ref)) <= 20 * tol * ref.max()
+        assert len(calls) == (1 if mixed_on else 0)
+    # A good warm start is kept.
+    calls.clear()
+    out = solve(free, s, initial=ref, tol=tol)
+    assert out.converged and out.iterations == 0 and not calls
 
 
 def test_mixed_kernels_defect_and_add():

@@ -67,6 +67,23 @@ def _diverged(omega: float) -> SolverError:
     return SolverError(f"multigrid diverged (omega={omega}); use omega in (0, 2)")
 
 
+def restart_cold(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter: int):
+    """Drop a warm start that is worse than none and solve cold instead.
+
+    Worse than none: a relative residual above 1 (that of ``h = 0``) or not even finite (a
+    finite ``initial`` beyond ~1e34 overflows a float32 Laplacian, beyond ~1e154 a float64
+    squared norm). Such a start would only cost cycles, or stop the solve as diverged.
+
+    Returns:
+        (h, relative residual of h, cycles including the ``it`` spent so far, converged);
+        with no cycle left, ``h = 0`` and its exact residual 1.
+    """
+    if it >= max_iter:
+        return np.zeros(prob.shape), 1.0, it, prob.tol >= 1.0
+    h, rel, n, ok = solve_cold(prob, hier, omega, max_iter - it)
+    return h, rel, it + n, ok
+
+
 def solve_cold(prob: Problem, hier: Hierarchy, omega: float, max_iter: int):
     """Cold solve (``prob.initial`` None, constant forcing, >= 2 levels, ``max_iter`` >= 1).
 
@@ -113,6 +130,8 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
     bc = prob.fconst
     r2 = base.restrict_residual(base.dummy, bc, True, levels[1])
     rel, prev = math.sqrt(r2) / prob.fnorm, math.inf
+    if not rel <= 1.0:
+        return restart_cold(prob, hier, omega, it, max_iter)
     while rel > prob.tol and it < max_iter and rel < STALL * prev:
         refresh_threads()
         _correction_cycle(levels, 1, omega)
@@ -129,7 +148,7 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
 
 
 def refine(prob: Problem, hier: Hierarchy, x: np.ndarray, omega: float, it: int,
-           max_iter: int):
+           max_iter: int, warm: bool = False):
     """Iterative refinement from the split base iterate ``x`` (float32 or float64).
 
     Args:
@@ -140,6 +159,7 @@ def refine(prob: Problem, hier: Hierarchy, x: np.ndarray, omega: float, it: int,
         omega: Smoother relaxation factor.
         it: Cycles spent so far.
         max_iter: Cycle cap.
+        warm: ``x`` is the caller's warm start: if it is worse than none, :func:`restart_cold`.
 
     Returns:
         (h (nx, ny, nz) float64, relative residual of h, cycles, converged).
@@ -154,6 +174,9 @@ def refine(prob: Problem, hier: Hierarchy, x: np.ndarray, omega: float, it: int,
     while True:
         r2 = km.defect_par(x, corr.m, bc, inv_s2, corr.b, coarse.b)
         rel = math.sqrt(r2) / prob.fnorm
+        if warm and not rel <= 1.0:
+            return restart_cold(prob, hier, omega, it, max_iter)
+        warm = False
         if not math.isfinite(rel):
             raise _diverged(omega)
         if rel <= prob.tol or it >= max_iter:

@@ -273,13 +273,14 @@ def solve_multigrid(
         if loose:
             return mixed.solve_loose(prob, hier, omega, iterations, max_iter)
         if mixed.WARM:
-            return mixed.refine(prob, hier, fine.x, omega, iterations, max_iter)
+            return mixed.refine(prob, hier, fine.x, omega, iterations, max_iter, warm=True)
     r2 = None
     if prob.initial is None and max_iter > 0:
         r2 = _full_multigrid(levels, b0, bc, const, omega)
         iterations = 1
     elif prob.initial is None:
         fine.x.fill(0.0)
+    warm = prob.initial is not None
     while True:
         if r2 is None:
             if len(levels) > 1:
@@ -287,6 +288,12 @@ def solve_multigrid(
             else:
                 r2 = fine.residual_norm2(b0, bc, const)
         rel = math.sqrt(r2) / prob.fnorm
+        if warm and not rel <= 1.0:
+            # A warm start worse than h = 0 (or overflowing): start from h = 0 instead.
+            fine.x.fill(0.0)
+            r2, warm = None, False
+            continue
+        warm = False
         if rel <= prob.tol or iterations >= max_iter or not math.isfinite(rel):
             break
         refresh_threads()

@@ -182,6 +182,17 @@ def test_a_warm_start_worse_than_none_is_dropped(tol, mixed_on, monkeypatch):
     assert out.converged and out.iterations == 0 and not calls
 
 
+@pytest.mark.parametrize("method", ["sor", "torch"])
+def test_sor_drops_a_warm_start_worse_than_none(method):
+    free, s = scene(14)
+    cold = solve(free, s, tol=1e-5, method=method)
+    for big in (1e30, 1e300):
+        out = solve(free, s, initial=np.where(free, big, 0.0), tol=1e-5, method=method)
+        assert out.converged and out.residual <= 1e-5
+        assert out.iterations == cold.iterations  # the same sweeps from h = 0
+        np.testing.assert_allclose(out.h, cold.h, rtol=0, atol=1e-12)
+
+
 def test_mixed_kernels_defect_and_add():
     from psf_gym.poisson import _extrap as ex
     from psf_gym.poisson import _split_io as sio

@@ -55,12 +55,11 @@ def solve(
             and over-relaxes a shell around the changed cells before the global cycles
             (:mod:`psf_gym.poisson._shell`); two opt-in variants work in windows around them
             (:mod:`psf_gym.poisson.local`, :mod:`psf_gym.poisson.composite`, both off by
-            default: slower than the global cycles after the shell). ``initial`` stays
-            authoritative and the reported residual is always recomputed over the whole
-            grid, so any ``initial`` is safe; multigrid drops one that is worse than none
-            (relative residual above 1, that of ``h = 0``, or overflowing) and solves cold.
-            A loose ``tol`` (>= 1e-3) runs the cycles on a float32 copy of ``initial``
-            (:func:`psf_gym.poisson.mixed.solve_loose`).
+            default: slower than the global cycles after the shell). The reported residual
+            is always recomputed over the whole grid, so any ``initial`` is safe; one worse
+            than none (a relative residual above 1, that of ``h = 0``, or overflowing) is
+            dropped and the solve starts from 0. A loose ``tol`` (>= 1e-3) runs the cycles
+            on a float32 copy of ``initial`` (:func:`psf_gym.poisson.mixed.solve_loose`).
         tol: Target relative residual ``||Δh - f||_2 / ||f||_2`` over the free cells.
         method: ``"multigrid"`` (default), ``"sor"``, ``"torch"`` or ``"auto"``.
         max_iter: Cap on multigrid cycles / SOR sweeps (None = backend default). When it is hit

@@ -76,9 +76,15 @@ def solve_sor(prob: Problem, omega: float | None = None) -> tuple[np.ndarray, fl
         return h, 0.0, 0, True
     inv_s2 = 1.0 / lev.s2
     sweeps = 0
+    warm = prob.initial is not None
     while True:
         r2 = st.residual_norm2(lev.x, lev.m, b, bc, const, lev.d, True, inv_s2)
         rel = math.sqrt(r2) / prob.fnorm
+        if warm and not rel <= 1.0:  # worse than h = 0 (or overflowing): start from 0
+            lev.x.fill(0.0)
+            warm = False
+            continue
+        warm = False
         if rel <= prob.tol or sweeps >= max_iter or not math.isfinite(rel):
             break
         for _ in range(min(CHECK_EVERY, max_iter - sweeps)):

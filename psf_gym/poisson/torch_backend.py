@@ -74,8 +74,14 @@ def solve_torch(
         return float(torch.linalg.vector_norm(r)) / (s2 * prob.fnorm)
 
     sweeps = 0
+    warm = prob.initial is not None
     while True:
         rel = rel_residual()
+        if warm and not rel <= 1.0:  # worse than h = 0 (or overflowing): start from 0
+            inner.zero_()
+            warm = False
+            continue
+        warm = False
         if rel <= prob.tol or sweeps >= max_iter or not math.isfinite(rel):
             break
         for _ in range(min(CHECK_EVERY, max_iter - sweeps)):

@@ -138,14 +138,15 @@ def test_loose_warm_update_runs_on_float32_with_an_exact_residual(monkeypatch):
 
 
 def test_loose_warm_update_falls_back_to_refinement(monkeypatch):
-    """If the exact test of the float32 answer misses tol, refinement goes on from it."""
+    """If the float32 cycles stall above tol, refinement goes on from their iterate."""
     from psf_gym.poisson import _split_mixed as km
 
     free0, s = scene(24)
     free1, _ = scene(24, offset=0.5 / 24)
     cold = solve(free0, s, tol=1e-6)
-    real = km.residual_store
-    monkeypatch.setattr(km, "residual_store", lambda *a: real(*a) * 1e6)  # a failed test
+    real = km.residual_store_restrict
+    # A cycle that seems to raise the residual: a stall.
+    monkeypatch.setattr(km, "residual_store_restrict", lambda *a: real(*a) * 1e6)
     calls = []
     real_refine = mixed.refine
     monkeypatch.setattr(mixed, "refine", lambda *a, **k: calls.append(a[2]) or real_refine(*a, **k))
@@ -252,12 +253,22 @@ def test_mixed_kernels_defect_and_add():
         h4 = np.empty(shape)
         assert r3 == ref_sum.residual_store(bc, h4)
         np.testing.assert_array_equal(h3, h4)
-    # The loose warm update's store: bitwise the fused sum with a zero correction.
+    # The loose warm update's store: bitwise the fused sum with a zero correction; with the
+    # restriction, the same h and the same coarse right-hand side as the defect pass.
     zero = base.twin()
-    h5, h6 = np.full(shape, np.nan), np.full(shape, np.nan)
+    h5, h6, h7 = (np.full(shape, np.nan) for _ in range(3))
     r5 = km.residual_store(base.x, base.m, bc, 1 / s**2, h5)
     assert r5 == km.sum_residual_store(base.x, zero.x, base.m, bc, 1 / s**2, h6)
     np.testing.assert_array_equal(h5, h6)
+    rc_defect = coarse.b.copy()
+    km.defect_par(base.x, base.m, bc, 1 / s**2, corr.b, rc_defect)
+    rc = np.full_like(coarse.b, np.nan)
+    rc[[0, -1]] = rc[:, [0, -1]] = rc[:, :, [0, -1]] = 0.0
+    rc_defect[[0, -1]] = rc_defect[:, [0, -1]] = rc_defect[:, :, [0, -1]] = 0.0
+    r7 = km.residual_store_restrict(base.x, base.m, bc, 1 / s**2, h7, rc)
+    np.testing.assert_array_equal(h7, h5)
+    np.testing.assert_array_equal(rc, rc_defect)
+    assert r7 == pytest.approx(r5, rel=1e-12)
     # Assigning prolongation = zeroing + adding.
     coarse.x[...] = rng.normal(size=coarse.x.shape)
     coarse.ext = ex.build(coarse.m, coarse.th)

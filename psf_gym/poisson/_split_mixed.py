@@ -13,7 +13,9 @@ the storage type of their inputs:
 * :func:`add_into`: ``x + e`` in float64 into the float64 finest level, only needed when a
   further refinement round starts from that sum;
 * :func:`residual_store`: ``h = x`` (a float32 iterate, the loose warm update of
-  :func:`.mixed.solve_loose`) in float64, fused with the float64 residual norm of that ``h``.
+  :func:`.mixed.solve_loose`) in float64, fused with the float64 residual norm of that ``h``;
+  :func:`residual_store_restrict` also restricts that residual (the next cycle's right-hand
+  side, should the test fail), so that a cycle of the loose update ends in one pass.
 
 Constant forcing only (the PSF case); ghost and blocked entries of ``x`` and ``e`` hold 0.
 """
@@ -175,8 +177,9 @@ def sum_residual_store(x, e, m, bc, inv_s2, h):
 
 
 @njit(inline="always", fastmath=False)
-def _store_rows(x, m, bc, inv_s2, h, i, j, sq):
-    # ``_sum_rows`` with e = 0: the float64 residual of the float64 values of x.
+def _store_rows(x, m, bc, inv_s2, h, i, j, sq, pair=None):
+    # ``_sum_rows`` with e = 0: the float64 residual of the float64 values of x (and, with
+    # ``pair``, the residuals of the k-children pairs summed into it, as ``_defect_rows``).
     n2 = h.shape[2]
     for q in range(x.shape[3] - 1):
         p = q + 1
@@ -191,6 +194,8 @@ def _store_rows(x, m, bc, inv_s2, h, i, j, sq):
         re = m[0, i, j, q] * (bc - lap_e)
         ro = m[1, i, j, p] * (bc - lap_o)
         sq[q] += re * re + ro * ro
+        if pair is not None:
+            pair[q] += re + ro
         h[i - 1, j - 1, 2 * q] = ve
         if 2 * q + 1 < n2:
             h[i - 1, j - 1, 2 * q + 1] = vo
@@ -219,4 +224,50 @@ def residual_store(x, m, bc, inv_s2, h):
             _store_rows(x, m, bc, inv_s2, h, i, j, sq)
         for q in range(nh):
             acc += sq[q]
+    return acc
+
+
+@njit(inline="always", fastmath=False)
+def _store_restrict_plane(x, m, bc, inv_s2, h, rc, ci):
+    # ``_defect_plane`` writing h = x (float64) instead of the split residual.
+    nf0 = x.shape[1] - 2
+    nf1 = x.shape[2] - 2
+    nh = x.shape[3] - 1
+    pair = np.empty(nh)
+    sq = np.zeros(nh)
+    for cj in range(1, rc.shape[1] - 1):
+        pair[:] = 0.0
+        for di in range(2):
+            i = 2 * ci - 1 + di
+            if i > nf0:
+                continue
+            for dj in range(2):
+                j = 2 * cj - 1 + dj
+                if j > nf1:
+                    continue
+                _store_rows(x, m, bc, inv_s2, h, i, j, sq, pair)
+        for q in range(nh):
+            rc[ci, cj, q + 1] = 0.125 * pair[q]
+    acc = 0.0
+    for q in range(nh):
+        acc += sq[q]
+    return acc
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def residual_store_restrict(x, m, bc, inv_s2, h, rc):
+    """:func:`residual_store` fused with the 8-child restriction of that residual into ``rc``.
+
+    Args:
+        x, m, bc, inv_s2, h: As in :func:`residual_store`.
+        rc: Coarse padded right-hand side (output), as :func:`defect_par` writes it.
+
+    Returns:
+        ``||bc - A h||_2^2`` over the free cells (the squares of :func:`residual_store`,
+        summed per coarse plane); ``h`` and ``rc`` bitwise what :func:`residual_store` and
+        :func:`defect_par` write.
+    """
+    acc = 0.0
+    for ci in prange(1, rc.shape[0] - 1):
+        acc += _store_restrict_plane(x, m, bc, inv_s2, h, rc, ci)
     return acc

@@ -115,10 +115,12 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
     The caller has loaded ``initial`` into ``hier.split_twin(0)`` (float32) and relaxed it
     around the changed cells. The cycles run on that iterate with the constant right-hand side
     (as in phase 1 of :func:`solve_cold`: no float64 base, no defect pass, no right-hand-side
-    stream in the sweeps), and the answer is stored in float64 fused with its exact float64
-    residual (:func:`._split_mixed.residual_store`). ``tol`` sits >= 10x above float32's floor
-    (~1e-4), so that test passes in practice; if it does not, :func:`refine` goes on from
-    the float32 iterate.
+    stream in the sweeps). Each cycle ends in one pass that stores the answer in float64, takes
+    its exact float64 residual (the stopping test) and restricts that residual for a next
+    cycle (:func:`._split_mixed.residual_store_restrict`): at the wrapper's 3e-3 one cycle
+    suffices, so the restriction that would only estimate the residual is saved. ``tol`` sits
+    >= 10x above float32's floor (~1e-4); should the cycles stall above it, :func:`refine`
+    goes on from the float32 iterate.
 
     Returns:
         (h (nx, ny, nz) float64, relative residual of h, cycles, converged).
@@ -126,22 +128,28 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
     from psf_gym.poisson.multigrid import NU_FINE, _correction_cycle
 
     base = hier.split_twin(0)
+    coarse = hier.levels[1]
     levels = [base, *hier.levels[1:]]
-    bc = prob.fconst
-    r2 = base.restrict_residual(base.dummy, bc, True, levels[1])
+    bc, inv_s2 = prob.fconst, 1.0 / base.s2
+    r2 = base.restrict_residual(base.dummy, bc, True, coarse)
     rel, prev = math.sqrt(r2) / prob.fnorm, math.inf
     if not rel <= 1.0:
         return restart_cold(prob, hier, omega, it, max_iter)
+    h = np.empty(prob.shape)
+    stored = False
     while rel > prob.tol and it < max_iter and rel < STALL * prev:
         refresh_threads()
         _correction_cycle(levels, 1, omega)
-        r2 = base.correct_smooth_restrict(levels[1], base.dummy, bc, True, omega, NU_FINE)
-        prev, rel, it = rel, math.sqrt(r2) / prob.fnorm, it + 1
+        base.add_prolonged(coarse)
+        base.sweep(base.dummy, bc, True, omega, NU_FINE)
+        # The answer, its exact test and the next cycle's right-hand side in one pass.
+        r2 = km.residual_store_restrict(base.x, base.m, bc, inv_s2, h, coarse.b)
+        fold_level(coarse, FOLD_WEIGHT)
+        prev, rel, it, stored = rel, math.sqrt(r2) / prob.fnorm, it + 1, True
     if not math.isfinite(rel):
         raise _diverged(omega)
-    # ``rel`` is a float32-arithmetic estimate; the exact test rides on the store.
-    h = np.empty(prob.shape)
-    rel = math.sqrt(km.residual_store(base.x, base.m, bc, 1.0 / base.s2, h)) / prob.fnorm
+    if not stored:  # no cycle ran: ``rel`` is the float32-arithmetic estimate of the start
+        rel = math.sqrt(km.residual_store(base.x, base.m, bc, inv_s2, h)) / prob.fnorm
     if rel <= prob.tol or it >= max_iter:
         return h, rel, it, rel <= prob.tol
     return refine(prob, hier, base.x, omega, it, max_iter)

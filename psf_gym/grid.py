@@ -127,7 +127,8 @@ class VoxelGrid:
             raise GridError(f"{name} must have the grid shape {self.shape}, got {arr.shape}")
         return arr
 
-    def rasterize(self, shapes: Shape | Sequence[Shape], inflate: float = 0.0) -> np.ndarray:
+    def rasterize(self, shapes: Shape | Sequence[Shape], inflate: float = 0.0,
+                  out: np.ndarray | None = None) -> np.ndarray:
         """Occupancy of shapes: cell occupied iff its centre's signed distance <= ``inflate``.
 
         Only the cells inside each shape's AABB grown by ``inflate`` are evaluated, so an
@@ -138,20 +139,30 @@ class VoxelGrid:
         Args:
             shapes: A shape or a sequence of shapes.
             inflate: Inflation radius [m] >= 0.
+            out: Optional writeable C-contiguous (nx, ny, nz) bool array that the shapes are
+                added to (e.g. a copy of the occupancy of shapes that did not move).
 
         Returns:
-            (nx, ny, nz) bool occupancy.
+            (nx, ny, nz) bool occupancy (``out`` when given).
 
         Raises:
             InvalidInputError: If an element is not a :class:`~psf_gym.geometry.Shape`.
-            InvalidParameterError: If ``inflate`` is negative or not finite.
+            InvalidParameterError: If ``inflate`` is negative or not finite, or ``out`` does
+                not fit.
         """
         infl = float(check_finite("inflate", inflate, shape=()))
         if infl < 0.0:
             raise InvalidParameterError(f"inflate must be >= 0 [m], got {infl}")
         if isinstance(shapes, Shape):
             shapes = [shapes]
-        occ = np.zeros(self.shape, dtype=np.bool_)
+        if out is None:
+            occ = np.zeros(self.shape, dtype=np.bool_)
+        elif (isinstance(out, np.ndarray) and out.shape == self.shape and out.dtype == np.bool_
+              and out.flags.c_contiguous and out.flags.writeable):
+            occ = out
+        else:
+            raise InvalidParameterError(
+                f"out must be a writeable C-contiguous bool array of shape {self.shape}")
         kinds, params, boxes, balls = [], [], [], []
         for n, shape in enumerate(shapes):
             if not isinstance(shape, Shape):

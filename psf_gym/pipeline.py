@@ -34,6 +34,7 @@ from psf_gym.field import SafetyFunction
 from psf_gym.grid import VoxelGrid
 from psf_gym.interior import extend_interior
 from psf_gym.poisson import solve
+from psf_gym.shape_cache import ShapeCache
 
 Border = bool | Sequence[bool]
 
@@ -149,6 +150,7 @@ class PSFPipeline:
         self._met_tol, self._residual = float("inf"), float("nan")
         self.skip_unchanged = bool(skip_unchanged)
         self._border_mask: dict[float, np.ndarray] = {}
+        self._shapes = ShapeCache()
 
     @property
     def radius(self) -> float:
@@ -169,7 +171,8 @@ class PSFPipeline:
         """
         radius = self.radius + float(extra)
         t0 = time.perf_counter()
-        occ = self.grid.rasterize(list(shapes), inflate=radius)
+        # (The shapes that did not move since the last build reuse their occupancy.)
+        occ = self._shapes.rasterize(self.grid, shapes, radius)
         t1 = time.perf_counter()
         free = ~occ & self._border(radius)
         t2 = time.perf_counter()
@@ -247,4 +250,5 @@ class PSFPipeline:
         self.psf = None
         self.free = None
         self._solution = None
+        self._shapes.reset()
         self._met_tol, self._residual = float("inf"), float("nan")

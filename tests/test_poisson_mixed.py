@@ -87,12 +87,18 @@ def test_max_iter_in_either_stage_is_unconverged_and_honest(stage):
     assert np.all(out.h[~free] == 0.0)
 
 
-@pytest.mark.parametrize("mixed_warm", [False, True])
-def test_warm_start_far_off_and_after_a_move(mixed_warm, monkeypatch):
-    monkeypatch.setattr(mixed, "WARM", mixed_warm)
+def _spy_refine(monkeypatch) -> list:
+    """The base iterates ``mixed.refine`` is called with, in call order."""
     calls = []
     real = mixed.refine
     monkeypatch.setattr(mixed, "refine", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
+    return calls
+
+
+@pytest.mark.parametrize("mixed_warm", [False, True])
+def test_warm_start_far_off_and_after_a_move(mixed_warm, monkeypatch):
+    monkeypatch.setattr(mixed, "WARM", mixed_warm)
+    calls = _spy_refine(monkeypatch)
     free0, s = scene(28)
     free1, _ = scene(28, offset=0.5 / 28)
     ref = direct_solve(free1, s)
@@ -111,9 +117,7 @@ def test_warm_start_far_off_and_after_a_move(mixed_warm, monkeypatch):
 
 def test_loose_warm_update_runs_on_float32_with_an_exact_residual(monkeypatch):
     """tol >= SWITCH_REL: float32 cycles on a float32 copy of ``initial``, no refinement."""
-    calls = []
-    real = mixed.refine
-    monkeypatch.setattr(mixed, "refine", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
+    calls = _spy_refine(monkeypatch)
     free0, s = scene(28)
     free1, _ = scene(28, offset=0.5 / 28)
     ref = direct_solve(free1, s)
@@ -147,9 +151,7 @@ def test_loose_warm_update_falls_back_to_refinement(monkeypatch):
     real = km.residual_store_restrict
     # A cycle that seems to raise the residual: a stall.
     monkeypatch.setattr(km, "residual_store_restrict", lambda *a: real(*a) * 1e6)
-    calls = []
-    real_refine = mixed.refine
-    monkeypatch.setattr(mixed, "refine", lambda *a, **k: calls.append(a[2]) or real_refine(*a, **k))
+    calls = _spy_refine(monkeypatch)
     tol = 3.0 * mixed.SWITCH_REL
     out = solve(free1, s, initial=cold.h, tol=tol)
     assert len(calls) == 1 and calls[0].dtype == np.float32

@@ -39,6 +39,7 @@ from psf_gym._field_kernels import (
 from psf_gym.errors import GridError, InvalidInputError, InvalidParameterError, check_finite
 from psf_gym.field_bounds import BlockBounds
 from psf_gym.grid import VoxelGrid
+from psf_gym.poisson._threads import kernel_threads
 
 __all__ = ["FOOTPRINT_CELLS", "FieldQuery", "SafetyFunction"]
 
@@ -147,7 +148,8 @@ class SafetyFunction:
                 raise InvalidParameterError(
                     "update(copy=False) needs a C-contiguous, writeable float64 array that "
                     f"owns its memory; got dtype {h.dtype}, flags {h.flags}; use copy=True")
-            bad = _difference(h, self._h, inv_dt, rate)
+            with kernel_threads():  # (all cores only while the machine is otherwise idle)
+                bad = _difference(h, self._h, inv_dt, rate)
         if bad:
             raise InvalidInputError(f"h_new contains {bad} non-finite value(s) (NaN or inf)")
         h.setflags(write=False)

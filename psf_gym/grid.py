@@ -20,6 +20,35 @@ __all__ = ["VoxelGrid"]
 _CUBIC_RTOL = 1e-9
 
 
+def check_shapes(shapes: Shape | Sequence[Shape]) -> list[Shape]:
+    """``shapes`` as a list (one shape or a sequence of them).
+
+    Raises:
+        InvalidInputError: If an element is not a :class:`~psf_gym.geometry.Shape` (the
+            message names its index).
+    """
+    shapes = [shapes] if isinstance(shapes, Shape) else list(shapes)
+    for n, shape in enumerate(shapes):
+        if not isinstance(shape, Shape):
+            raise InvalidInputError(
+                f"shapes[{n}] must be a psf_gym.geometry.Shape, got {type(shape).__name__}"
+            )
+    return shapes
+
+
+def check_inflation(inflate) -> float:
+    """An inflation radius [m] as a float.
+
+    Raises:
+        InvalidInputError: If it is not finite.
+        InvalidParameterError: If it is negative.
+    """
+    infl = float(check_finite("inflate", inflate, shape=()))
+    if infl < 0.0:
+        raise InvalidParameterError(f"inflate must be >= 0 [m], got {infl}")
+    return infl
+
+
 class VoxelGrid:
     """Axis-aligned box ``[lower, upper]`` [m] split into ``shape`` cubic cells.
 
@@ -150,11 +179,8 @@ class VoxelGrid:
             InvalidParameterError: If ``inflate`` is negative or not finite, or ``out`` does
                 not fit.
         """
-        infl = float(check_finite("inflate", inflate, shape=()))
-        if infl < 0.0:
-            raise InvalidParameterError(f"inflate must be >= 0 [m], got {infl}")
-        if isinstance(shapes, Shape):
-            shapes = [shapes]
+        infl = check_inflation(inflate)
+        shapes = check_shapes(shapes)
         if out is None:
             occ = np.zeros(self.shape, dtype=np.bool_)
         elif (isinstance(out, np.ndarray) and out.shape == self.shape and out.dtype == np.bool_
@@ -164,11 +190,7 @@ class VoxelGrid:
             raise InvalidParameterError(
                 f"out must be a writeable C-contiguous bool array of shape {self.shape}")
         kinds, params, boxes, balls = [], [], [], []
-        for n, shape in enumerate(shapes):
-            if not isinstance(shape, Shape):
-                raise InvalidInputError(
-                    f"shapes[{n}] must be a psf_gym.geometry.Shape, got {type(shape).__name__}"
-                )
+        for shape in shapes:
             if isinstance(shape, PointCloud):
                 K.rasterize_cloud(occ, self.lower, self.spacing, shape.points, infl)
                 continue

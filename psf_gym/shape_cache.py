@@ -17,9 +17,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from psf_gym.errors import InvalidInputError, check_finite
 from psf_gym.geometry import PointCloud, Shape
-from psf_gym.grid import VoxelGrid
+from psf_gym.grid import VoxelGrid, check_inflation, check_shapes
 
 
 def _key(shape: Shape) -> tuple | None:
@@ -60,13 +59,8 @@ class ShapeCache:
                 :class:`~psf_gym.geometry.Shape`.
             InvalidParameterError: If ``inflate`` is negative.
         """
-        inflate = float(check_finite("inflate", inflate, shape=()))
-        shapes = [shapes] if isinstance(shapes, Shape) else list(shapes)
-        for n, shape in enumerate(shapes):  # (the caller's index, not that of a sub-list)
-            if not isinstance(shape, Shape):
-                raise InvalidInputError(
-                    f"shapes[{n}] must be a psf_gym.geometry.Shape, got {type(shape).__name__}"
-                )
+        # Checked here so that an error names the caller's index, not that of a sub-list.
+        inflate, shapes = check_inflation(inflate), check_shapes(shapes)
         keys = [_key(s) for s in shapes]
         previous, self._previous = self._previous, frozenset(k for k in keys if k is not None)
         still = {i for i, k in enumerate(keys) if k is not None and k in previous}

@@ -106,6 +106,17 @@ def _positive(name: str, value, what: str) -> float:
     return v
 
 
+def worse_than_none(rel: float) -> bool:
+    """Whether a warm start with relative residual ``rel`` is worse than none.
+
+    Worse than ``h = 0``, whose relative residual is exactly 1, or not even finite: a finite
+    ``initial`` beyond ~1e34 overflows a float32 Laplacian, beyond ~1e154 a float64 squared
+    norm. Every backend drops such a start (it would only cost cycles, or stop the solve as
+    diverged) and starts from 0.
+    """
+    return not rel <= 1.0
+
+
 def bad_initial_error(count: int) -> InvalidInputError:
     """The error raised when a backend finds non-finite warm-start values."""
     return InvalidInputError(f"initial contains {count} non-finite value(s) (NaN or inf)")

@@ -176,14 +176,18 @@ def sor_passes(x, lin, kn, red, count, si, sj, srhs, omega, passes):
                 x[p] = v + omega * (g - v)
 
 
+def _cells_cap(size: int, passes: int) -> int:
+    # Most shell cells the passes may relax: MAX_WORK cell updates per grid cell.
+    return max(64, int(MAX_WORK * size / passes) + 1)
+
+
 class Shell:
     """Reusable buffers of the shell relaxation for one grid shape."""
 
     def __init__(self, shape: tuple[int, int, int]):
         self.mark = np.zeros(tuple(n + 2 for n in shape), dtype=np.uint8)
-        size = int(np.prod(shape))
-        self._size = size
-        cap = max(64, int(MAX_WORK * size / min(PASSES, LOOSE_PASSES)) + 1)
+        self._size = int(np.prod(shape))
+        cap = _cells_cap(self._size, min(PASSES, LOOSE_PASSES))
         self.cells = np.empty((cap, 3), dtype=np.int64)
         self.lin = np.empty(cap, dtype=np.int64)
         self.kn = np.empty((cap, 2), dtype=np.int64)
@@ -200,7 +204,7 @@ class Shell:
             False when the shell is too large for :data:`MAX_WORK` (nothing changed).
         """
         radius, passes = (LOOSE_RADIUS, LOOSE_PASSES) if loose else (RADIUS, PASSES)
-        cells = self.cells[: max(64, int(MAX_WORK * self._size / passes) + 1)]
+        cells = self.cells[: _cells_cap(self._size, passes)]
         n = int(dilate(idx, count, self.mark, radius, cells))
         unmark(self.mark, cells, n if n >= 0 else len(cells))
         if n < 0:

@@ -34,7 +34,7 @@ import numpy as np
 from psf_gym.errors import SolverError
 from psf_gym.poisson import _split_mixed as km
 from psf_gym.poisson._fold import fold_level
-from psf_gym.poisson._problem import Problem
+from psf_gym.poisson._problem import Problem, worse_than_none
 from psf_gym.poisson._threads import refresh as refresh_threads
 from psf_gym.poisson.hierarchy import FOLD_WEIGHT, Hierarchy
 
@@ -68,11 +68,8 @@ def _diverged(omega: float) -> SolverError:
 
 
 def restart_cold(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter: int):
-    """Drop a warm start that is worse than none and solve cold instead.
-
-    Worse than none: a relative residual above 1 (that of ``h = 0``) or not even finite (a
-    finite ``initial`` beyond ~1e34 overflows a float32 Laplacian, beyond ~1e154 a float64
-    squared norm). Such a start would only cost cycles, or stop the solve as diverged.
+    """Drop a warm start that is worse than none (:func:`._problem.worse_than_none`) and solve
+    cold instead.
 
     Returns:
         (h, relative residual of h, cycles including the ``it`` spent so far, converged);
@@ -133,7 +130,7 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
     bc, inv_s2 = prob.fconst, 1.0 / base.s2
     r2 = base.restrict_residual(base.dummy, bc, True, coarse)
     rel, prev = math.sqrt(r2) / prob.fnorm, math.inf
-    if not rel <= 1.0:
+    if worse_than_none(rel):
         return restart_cold(prob, hier, omega, it, max_iter)
     h = np.empty(prob.shape)
     stored = False
@@ -182,7 +179,7 @@ def refine(prob: Problem, hier: Hierarchy, x: np.ndarray, omega: float, it: int,
     while True:
         r2 = km.defect_par(x, corr.m, bc, inv_s2, corr.b, coarse.b)
         rel = math.sqrt(r2) / prob.fnorm
-        if warm and not rel <= 1.0:
+        if warm and worse_than_none(rel):
             return restart_cold(prob, hier, omega, it, max_iter)
         warm = False
         if not math.isfinite(rel):

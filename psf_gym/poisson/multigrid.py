@@ -30,7 +30,7 @@ from psf_gym.errors import SolverError
 from psf_gym.poisson import hierarchy as hierarchy_mod
 from psf_gym.poisson import mixed
 from psf_gym.poisson._composite import diff_mask_par
-from psf_gym.poisson._problem import Problem, bad_initial_error
+from psf_gym.poisson._problem import Problem, bad_initial_error, worse_than_none
 from psf_gym.poisson._shell import Shell
 from psf_gym.poisson._split_io import gather_changed, load_counting
 from psf_gym.poisson._threads import refresh as refresh_threads
@@ -240,7 +240,6 @@ def solve_multigrid(
     else:
         b0, bc = fine.b, 0.0
         fine.load(fine.b, prob.forcing)
-    h = np.empty(prob.shape)
     use_mixed = (const and fine is not nat and len(levels) > 1 and max_iter > 0
                  and mixed.ENABLED and prob.fnorm > 0.0)
     # A loose warm tolerance runs on a float32 copy of ``initial`` (see mixed.solve_loose).
@@ -265,8 +264,7 @@ def solve_multigrid(
         _relax_changed(prob, nat, target, b0, bc, const, counts, hier, loose)
     if prob.fnorm == 0.0:
         # f = 0 on the free set: the unique solution is h = 0.
-        h.fill(0.0)
-        return h, 0.0, 0, True
+        return np.zeros(prob.shape), 0.0, 0, True
     if use_mixed:
         if prob.initial is None:
             return mixed.solve_cold(prob, hier, omega, max_iter)
@@ -288,8 +286,7 @@ def solve_multigrid(
             else:
                 r2 = fine.residual_norm2(b0, bc, const)
         rel = math.sqrt(r2) / prob.fnorm
-        if warm and not rel <= 1.0:
-            # A warm start worse than h = 0 (or overflowing): start from h = 0 instead.
+        if warm and worse_than_none(rel):
             fine.x.fill(0.0)
             r2, warm = None, False
             continue
@@ -308,5 +305,6 @@ def solve_multigrid(
         iterations += 1
     if not math.isfinite(rel):
         raise SolverError(f"multigrid diverged (omega={omega}); use omega in (0, 2)")
+    h = np.empty(prob.shape)
     fine.store(h)
     return h, rel, iterations, rel <= prob.tol

@@ -8,7 +8,7 @@ import numpy as np
 
 from psf_gym.errors import InvalidParameterError, SolverError
 from psf_gym.poisson import _stencil as st
-from psf_gym.poisson._problem import Problem, bad_initial_error
+from psf_gym.poisson._problem import Problem, bad_initial_error, worse_than_none
 from psf_gym.poisson.hierarchy import Level
 
 CHECK_EVERY = 10
@@ -80,7 +80,7 @@ def solve_sor(prob: Problem, omega: float | None = None) -> tuple[np.ndarray, fl
     while True:
         r2 = st.residual_norm2(lev.x, lev.m, b, bc, const, lev.d, True, inv_s2)
         rel = math.sqrt(r2) / prob.fnorm
-        if warm and not rel <= 1.0:  # worse than h = 0 (or overflowing): start from 0
+        if warm and worse_than_none(rel):
             lev.x.fill(0.0)
             warm = False
             continue

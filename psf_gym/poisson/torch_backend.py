@@ -13,7 +13,7 @@ import math
 import numpy as np
 
 from psf_gym.errors import InvalidInputError, SolverError
-from psf_gym.poisson._problem import Problem, bad_initial_error
+from psf_gym.poisson._problem import Problem, bad_initial_error, worse_than_none
 from psf_gym.poisson.sor import CHECK_EVERY, box_optimal_omega, check_omega, default_max_sweeps
 
 
@@ -77,7 +77,7 @@ def solve_torch(
     warm = prob.initial is not None
     while True:
         rel = rel_residual()
-        if warm and not rel <= 1.0:  # worse than h = 0 (or overflowing): start from 0
+        if warm and worse_than_none(rel):
             inner.zero_()
             warm = False
             continue

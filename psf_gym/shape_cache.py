@@ -7,8 +7,8 @@ into a copy of it. The result equals ``grid.rasterize(shapes, inflate)`` cell fo
 union does not depend on the order of its parts, and a cached part is reused only for exactly
 the same shapes (type, packed parameters and pose, bit for bit), inflation and grid.
 
-In the moving-obstacle scene at 100³ the table alone is ~1 ms of the ~1.7 ms rasterization
-(``benchmarks/bench_wrapper.py`` reports the occupancy stage).
+In the moving-obstacle scene at 100³ the static table is most of the rasterization: its
+occupancy stage went from 2.1 to 1.2 ms (``benchmarks/bench_wrapper.py``, session 8).
 """
 
 from __future__ import annotations

@@ -147,6 +147,7 @@ class PSFPipeline:
         self.psf: SafetyFunction | None = None
         self.free: np.ndarray | None = None
         self._solution: np.ndarray | None = None  # the solver's h (0 on occupied cells)
+        self._result = None  # its PoissonResult
         self._met_tol, self._residual = float("inf"), float("nan")
         self.skip_unchanged = bool(skip_unchanged)
         self._border_mask: dict[float, np.ndarray] = {}
@@ -220,12 +221,13 @@ class PSFPipeline:
             free,
             self.grid.spacing,
             forcing=self.forcing,
-            initial=self._solution if warm else None,
+            # (The result, not just its h: the solver may continue from its own iterate.)
+            initial=self._result if warm else None,
             tol=self.warm_tol if warm else self.tol,
             method=self.method,
         )
         t3 = time.perf_counter()
-        self._solution = res.h
+        self._result, self._solution = res, res.h
         self._residual = float(res.residual)
         self._met_tol = self.warm_tol if warm else self.tol
         if not res.converged:
@@ -249,6 +251,6 @@ class PSFPipeline:
         """Forget the current PSF so the next build is a cold solve."""
         self.psf = None
         self.free = None
-        self._solution = None
+        self._solution = self._result = None
         self._shapes.reset()
         self._met_tol, self._residual = float("inf"), float("nan")

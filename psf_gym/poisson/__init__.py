@@ -28,7 +28,7 @@ def solve(
     free: np.ndarray,
     spacing: float,
     forcing: float | np.ndarray = -1.0,
-    initial: np.ndarray | None = None,
+    initial: np.ndarray | PoissonResult | None = None,
     tol: float = 1e-6,
     method: str = "multigrid",
     max_iter: int | None = None,
@@ -60,6 +60,11 @@ def solve(
             than none (a relative residual above 1, that of ``h = 0``, or overflowing) is
             dropped and the solve starts from 0. A loose ``tol`` (>= 1e-3) runs the cycles
             on a float32 copy of ``initial`` (:func:`psf_gym.poisson.mixed.solve_loose`).
+            ``initial`` may also be the :class:`PoissonResult` of an earlier solve (its
+            ``h``): after a loose multigrid solve whose float32 iterate is still cached (no
+            other multigrid solve of this shape ran on this thread since) the next loose
+            warm solve starts from that iterate instead of reading ``h`` back, with the same
+            result; so ``result.h`` must not have been written to in between.
         tol: Target relative residual ``||Δh - f||_2 / ||f||_2`` over the free cells.
         method: ``"multigrid"`` (default), ``"sor"``, ``"torch"`` or ``"auto"``.
         max_iter: Cap on multigrid cycles / SOR sweeps (None = backend default). When it is hit

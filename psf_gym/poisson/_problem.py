@@ -13,6 +13,7 @@ from psf_gym.errors import (
     InvalidParameterError,
     check_finite,
 )
+from psf_gym.poisson.result import PoissonResult
 
 
 class Problem(NamedTuple):
@@ -28,6 +29,8 @@ class Problem(NamedTuple):
         fnorm: ``||f||_2`` over the free cells (the residual's normalizer).
         tol: Relative residual target.
         max_iter: Iteration cap, or None for the backend default.
+        resume: ``initial`` came as a :class:`~psf_gym.poisson.result.PoissonResult` (its
+            ``h``): the multigrid backend may continue from its own iterate of that solve.
     """
 
     free: np.ndarray
@@ -39,6 +42,7 @@ class Problem(NamedTuple):
     fnorm: float
     tol: float
     max_iter: int | None
+    resume: bool = False
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -86,12 +90,16 @@ def validate(free, spacing, forcing, initial, tol, max_iter) -> Problem:
         farr = np.ascontiguousarray(check_finite("forcing", forcing, shape=free.shape))
         fconst = 0.0
         fnorm = math.sqrt(float(np.sum(np.square(farr, where=free, out=np.zeros_like(farr)))))
+    resume = isinstance(initial, PoissonResult)
+    if resume:
+        initial = initial.h
     if initial is not None:
         if not hasattr(initial, "shape") or tuple(initial.shape) != free.shape:
             got = getattr(initial, "shape", type(initial).__name__)
             raise InvalidInputError(f"initial must have the grid's shape {free.shape}, got {got}")
         initial = np.ascontiguousarray(initial, dtype=np.float64)
-    return Problem(free, spacing, farr, fconst, initial, nfree, fnorm, tol, max_iter)
+    return Problem(free, spacing, farr, fconst, initial, nfree, fnorm, tol, max_iter,
+                   resume)
 
 
 def _positive(name: str, value, what: str) -> float:

@@ -1,6 +1,7 @@
 """Moving data in and out of the red-black split layout of :mod:`._split`, and the local
 Gauss-Seidel pass of a warm start in that layout (:func:`relax_around`, on the cells that
-:func:`load_counting` and :func:`gather_changed` find)."""
+:func:`load_counting` and :func:`gather_changed` find, or that :func:`resume_changed` carries
+over when the warm start is the solver's own previous iterate)."""
 
 from __future__ import annotations
 
@@ -174,6 +175,28 @@ def _pos(kp):
     k = kp - 1
     par = k & 1
     return par, (k + par) >> 1
+
+
+@njit(cache=True, fastmath=False)
+def resume_changed(x, m, idx, count, out):
+    """Carry a split iterate ``x`` of the previous mask over to the new mask ``m``.
+
+    Zeroes the changed cells that are now blocked (those now free were blocked, so they hold
+    0 already): bitwise the :func:`load_counting` of the iterate's own float64 image.
+
+    Args:
+        x: Split iterate, free cells of the previous mask only.
+        m: Split uint8 mask of the new free set.
+        idx: (cap, 3) int64 unpadded natural indices of the changed cells (``diff_mask``).
+        count: Number of them.
+        out: (>= count, 3) int64: the padded indices, the list :func:`gather_changed` makes.
+    """
+    for c in range(count):
+        i, j, k = idx[c, 0] + 1, idx[c, 1] + 1, idx[c, 2] + 1
+        out[c, 0], out[c, 1], out[c, 2] = i, j, k
+        par, q = _pos(k)
+        if m[par, i, j, q] == 0:
+            x[par, i, j, q] = 0.0
 
 
 @njit(cache=True, fastmath=False)

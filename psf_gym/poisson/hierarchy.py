@@ -15,6 +15,7 @@ free set costs one pass over the fine mask plus 1/8 of that per level.
 from __future__ import annotations
 
 import threading
+import weakref
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -178,6 +179,8 @@ class Hierarchy:
         self._twins: dict[int, SplitFine] = {}
         self._pending: list | None = None  # changed fine boxes since the last valid coarsening
         self.shell = None  # warm-start shell buffers (multigrid, ._shell), made on first use
+        # The h whose float32 image is split_twin(0).x (a loose warm solve's answer, .mixed).
+        self._resume: weakref.ref | None = None
 
     def split_fine(self) -> SplitFine:
         """The split-layout twin of level 0 with the mask of the last :meth:`build`."""
@@ -283,6 +286,19 @@ class Hierarchy:
         """Forget the cached free set so that the next :meth:`build` rebuilds every level."""
         self._last = None
         self._pending = None
+        self._resume = None
+
+    def keep_iterate(self, h: np.ndarray) -> None:
+        """Record that ``h`` is exactly the float64 image of ``split_twin(0).x``, whose mask
+        is the last :meth:`build`'s."""
+        self._resume = weakref.ref(h)
+
+    def take_iterate(self, initial: np.ndarray | None) -> bool:
+        """Whether ``split_twin(0).x`` still holds the iterate recorded for ``initial`` by
+        :meth:`keep_iterate` (identity). Forgets the record either way: every solve that
+        calls this may overwrite the iterate."""
+        ref, self._resume = self._resume, None
+        return initial is not None and ref is not None and ref() is initial
 
 
 _CACHE = threading.local()

@@ -117,7 +117,9 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
     cycle (:func:`._split_mixed.residual_store_restrict`): at the wrapper's 3e-3 one cycle
     suffices, so the restriction that would only estimate the residual is saved. ``tol`` sits
     >= 10x above float32's floor (~1e-4); should the cycles stall above it, :func:`refine`
-    goes on from the float32 iterate.
+    goes on from the float32 iterate. The answer is the float32 iterate's exact float64 image,
+    which :meth:`~.hierarchy.Hierarchy.keep_iterate` records: the next warm solve from it
+    (``initial`` = this solve's :class:`~.result.PoissonResult`) then skips the load.
 
     Returns:
         (h (nx, ny, nz) float64, relative residual of h, cycles, converged).
@@ -148,6 +150,9 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
     if not stored:  # no cycle ran: ``rel`` is the float32-arithmetic estimate of the start
         rel = math.sqrt(km.residual_store(base.x, base.m, bc, inv_s2, h)) / prob.fnorm
     if rel <= prob.tol or it >= max_iter:
+        # h is base.x in float64: a next warm solve from this answer (passed as its
+        # PoissonResult) may start from base.x itself (multigrid.solve_multigrid).
+        hier.keep_iterate(h)
         return h, rel, it, rel <= prob.tol
     return refine(prob, hier, base.x, omega, it, max_iter)
 

@@ -1,0 +1,124 @@
+"""A warm solve from an earlier solve's PoissonResult: the loose update continues from its own
+float32 iterate (no load of ``h``), with bitwise the answer of the array warm start."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_poisson import scene
+
+from psf_gym.poisson import mixed, multigrid, solve
+from psf_gym.poisson.hierarchy import invalidate_cache
+
+N = 48
+LOOSE_TOL = 3.0 * mixed.SWITCH_REL
+
+
+def _masks(steps: int) -> list[np.ndarray]:
+    # The sphere moves 0.2 cells per step: a few hundred changed cells, as in the moving scene.
+    return [scene(N, offset=0.2 * k / N)[0] for k in range(steps)]
+
+
+@pytest.fixture
+def resumed(monkeypatch) -> list[int]:
+    """Changed-cell counts of every warm solve that carried its iterate over."""
+    calls = []
+    real = multigrid.resume_changed
+    monkeypatch.setattr(multigrid, "resume_changed",
+                        lambda x, m, idx, count, out: calls.append(count) or real(x, m, idx,
+                                                                                   count, out))
+    invalidate_cache()
+    return calls
+
+
+def _chain(masks, s, tol, as_result: bool, between=None):
+    out = solve(masks[0], s, tol=1e-6)
+    results = []
+    for free in masks[1:]:
+        out = solve(free, s, tol=tol, initial=out if as_result else out.h.copy())
+        results.append(out)
+        if between is not None:
+            between()
+    return results
+
+
+def _assert_same(a, b):
+    for ra, rb in zip(a, b, strict=True):
+        np.testing.assert_array_equal(ra.h, rb.h)
+        assert (ra.residual, ra.iterations, ra.converged) == (rb.residual, rb.iterations,
+                                                              rb.converged)
+
+
+def test_resuming_from_a_result_is_bitwise_the_array_warm_start(resumed):
+    s = 1.0 / N
+    masks = _masks(6)
+    ref = _chain(masks, s, LOOSE_TOL, as_result=False)
+    assert resumed == []
+    out = _chain(masks, s, LOOSE_TOL, as_result=True)
+    _assert_same(out, ref)
+    # Every warm step but the first (a cold solve keeps no float32 iterate) carried it over,
+    # and each of them had cells to carry.
+    assert len(resumed) == len(masks) - 2 and min(resumed) > 0
+    for r, free in zip(out, masks[1:], strict=True):
+        assert r.converged and np.all(r.h[~free] == 0.0) and np.all(r.h[free] > 0.0)
+
+
+def test_another_solve_in_between_drops_the_kept_iterate(resumed):
+    s = 1.0 / N
+    masks = _masks(4)
+    other = scene(N, offset=0.3)[0]
+    ref = _chain(masks, s, LOOSE_TOL, as_result=False)
+    # A solve of the same shape between the steps overwrites the cached iterate: each step
+    # then loads its initial instead, with the same answers.
+    out = _chain(masks, s, LOOSE_TOL, as_result=True, between=lambda: solve(other, s, tol=1e-3))
+    assert resumed == []
+    _assert_same(out, ref)
+
+
+def test_a_tight_tolerance_or_another_backend_reads_the_result_h(resumed):
+    s = 1.0 / N
+    masks = _masks(3)
+    _assert_same(_chain(masks, s, 1e-4, as_result=True), _chain(masks, s, 1e-4, as_result=False))
+    assert resumed == []
+    first = solve(masks[0], s, tol=1e-6)
+    for method in ("sor", "torch"):
+        a = solve(masks[1], s, tol=1e-4, initial=first, method=method)
+        b = solve(masks[1], s, tol=1e-4, initial=first.h, method=method)
+        np.testing.assert_array_equal(a.h, b.h)
+        assert a.iterations == b.iterations
+
+
+def test_resume_after_an_unchanged_mask_and_after_invalidation(resumed):
+    s = 1.0 / N
+    masks = _masks(3)
+    cold = solve(masks[0], s, tol=1e-6)
+    first = solve(masks[1], s, tol=LOOSE_TOL, initial=cold)
+    # Same mask again: nothing to carry (0 changed cells), the answer is the array path's.
+    again = solve(masks[1], s, tol=LOOSE_TOL, initial=first)
+    assert resumed == [0]
+    ref = solve(masks[1], s, tol=LOOSE_TOL, initial=first.h.copy())
+    np.testing.assert_array_equal(again.h, ref.h)
+    # invalidate_cache forgets the iterate too.
+    solve(masks[2], s, tol=LOOSE_TOL, initial=cold)
+    invalidate_cache()
+    solve(masks[1], s, tol=LOOSE_TOL, initial=first)
+    assert resumed == [0]
+
+
+def test_pipeline_warm_builds_carry_the_iterate_over(resumed):
+    from psf_gym.geometry import Box, Sphere
+    from psf_gym.grid import VoxelGrid
+    from psf_gym.pipeline import PSFPipeline
+
+    grid = VoxelGrid((-1.0, -1.0, 0.0), (1.0, 1.0, 2.0), (40, 40, 40))
+    pipe = PSFPipeline(grid, 0.05, warm_tol=LOOSE_TOL)
+    table = Box((0.0, 0.0, 0.1), (0.9, 0.9, 0.05))
+    masks, sols = [], []
+    for k in range(5):
+        pipe.build_from_shapes([table, Sphere((0.3 - 0.01 * k, 0.0, 1.0), 0.3)], t=0.1 * k)
+        masks.append(pipe.free.copy())
+        sols.append(pipe._solution)
+    assert len(resumed) == 3  # every warm build but the first after the cold one
+    ref = _chain(masks, grid.spacing, LOOSE_TOL, as_result=False)
+    for a, r in zip(sols[1:], ref, strict=True):
+        np.testing.assert_array_equal(a, r.h)

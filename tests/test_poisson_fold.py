@@ -88,3 +88,46 @@ def test_hierarchy_keeps_fold_lists_current_through_patches(record_calls, monkey
         want = _fold.build(parent.m, fresh.m)
         for a, b in zip(want, used.fold, strict=True):
             np.testing.assert_array_equal(a, b)
+
+
+def test_deferred_lists_run_dense_first_and_change_no_bit(monkeypatch):
+    """Parallel coarse levels defer their lists: the first application after a build runs the
+    dense kernels, the next one builds the lists; solves are bitwise those of eager lists."""
+    from psf_gym.poisson import hierarchy as hierarchy_mod
+    from psf_gym.poisson._extrap import build as build_ext
+    from psf_gym.poisson._planes import Deferred
+
+    n = 72  # level 1 (36³) runs the parallel kernels: its lists are deferred
+    c = (np.arange(n) + 0.5) / n
+    x, y, z = np.meshgrid(c, c, c, indexing="ij")
+
+    def scene(off):
+        free = (x - 0.4 - off) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2 > 0.15**2
+        free &= ~((np.abs(x - 0.75) < 0.05) & (z < 0.6))
+        return free
+
+    masks = [scene(0.3 * k / n) for k in range(4)]
+
+    def run():
+        hierarchy_mod.invalidate_cache()
+        out = [poisson.solve(masks[0], 1.0 / n, tol=1e-8)]
+        for free in masks[1:]:
+            out.append(poisson.solve(free, 1.0 / n, tol=3e-3, initial=out[-1]))
+        out.append(poisson.solve(masks[0], 1.0 / n, tol=1e-6, initial=out[-1].h))
+        return out
+
+    deferred = run()
+    level1 = hierarchy_mod.get_hierarchy((n, n, n)).levels[1]
+    assert level1.parallel
+    # The last (tight, several-cycle) solve built the lists at their second use: the fresh ones.
+    assert not isinstance(level1.ext, Deferred) and not isinstance(level1.fold, Deferred)
+    for a, b in zip(build_ext(level1.m, level1.th), level1.ext, strict=True):
+        np.testing.assert_array_equal(a, b)
+    # A one-cycle loose warm update applies each once: dense only, nothing built.
+    poisson.solve(masks[1], 1.0 / n, tol=3e-3, initial=deferred[-1])
+    assert isinstance(level1.ext, Deferred) and isinstance(level1.fold, Deferred)
+    monkeypatch.setattr(hierarchy_mod, "DENSE_FIRST", 0)
+    eager = run()
+    for a, b in zip(deferred, eager, strict=True):
+        np.testing.assert_array_equal(a.h, b.h)
+        assert (a.residual, a.iterations) == (b.residual, b.iterations)

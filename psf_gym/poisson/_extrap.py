@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from psf_gym.poisson._planes import plane_offsets
+from psf_gym.poisson._planes import Deferred, plane_offsets
 
 
 class Extrapolation(NamedTuple):
@@ -113,6 +113,19 @@ def apply(x: np.ndarray, ext: Extrapolation) -> None:
 
 def apply_level(level) -> None:
     """:func:`apply` on a coarse level's ``x`` with its lists (built by ``Hierarchy.build``;
-    a level made by hand, without lists, gets them built from its current mask, uncached)."""
-    ext = level.ext if level.ext is not None else build(level.m, level.th)
+    a level made by hand, without lists, gets them built from its current mask, uncached;
+    :class:`._planes.Deferred` lists run the dense kernel first, then are built and kept)."""
+    ext = level.ext
+    if isinstance(ext, Deferred):
+        if ext.take_dense():
+            from psf_gym.poisson import _coarsen as co
+
+            if level.parallel:
+                co.extrapolate_into_blocked(level.x, level.m, level.th)
+            else:
+                co.extrapolate_into_blocked_ser(level.x, level.m, level.th)
+            return
+        ext = level.ext = build(level.m, level.th)
+    elif ext is None:
+        ext = build(level.m, level.th)
     apply(level.x, ext)

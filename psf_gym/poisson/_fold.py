@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from psf_gym.poisson._planes import plane_offsets
+from psf_gym.poisson._planes import Deferred, plane_offsets
 
 
 class Fold(NamedTuple):
@@ -126,10 +126,14 @@ def apply(rc: np.ndarray, fold: Fold, weight: float) -> None:
 
 def fold_level(level, weight: float) -> None:
     """Fold ``level.b`` with the lists of the level's last build or patch (a level made by
-    hand, without lists, gets the dense reference :func:`._coarsen.fold_blocked`)."""
-    if level.fold is None:
+    hand, without lists, gets the dense reference :func:`._coarsen.fold_blocked`; so do the
+    first applications of :class:`._planes.Deferred` lists, which are built and kept then)."""
+    fold = level.fold
+    if isinstance(fold, Deferred) and not fold.take_dense():
+        fold = level.fold = build(fold.parent_m, level.m)
+    if fold is None or isinstance(fold, Deferred):
         from psf_gym.poisson._coarsen import fold_blocked
 
         fold_blocked(level.b, level.m, weight)
     else:
-        apply(level.b, level.fold, weight)
+        apply(level.b, fold, weight)

@@ -24,8 +24,6 @@ from __future__ import annotations
 import numpy as np
 
 from psf_gym.poisson import _coarsen as co
-from psf_gym.poisson import _extrap as ex
-from psf_gym.poisson import _fold as fd
 
 
 def coarse_ranges(lo: np.ndarray, hi: np.ndarray, coarse_shape) -> tuple:
@@ -57,6 +55,8 @@ def patch_levels(levels: list, boxes: list[tuple[np.ndarray, np.ndarray]]) -> bo
         False when a coarse level would become empty (the caller rebuilds instead); the
         levels are then partially patched and must be rebuilt.
     """
+    from psf_gym.poisson.hierarchy import set_lists
+
     for l in range(1, len(levels)):
         parent, coarse = levels[l - 1], levels[l]
         ranges = [coarse_ranges(lo, hi, coarse.shape) for lo, hi in boxes]
@@ -69,7 +69,6 @@ def patch_levels(levels: list, boxes: list[tuple[np.ndarray, np.ndarray]]) -> bo
                                          coarse.th, coarse.d, clo + 1, chi + 1)
             sl = tuple(slice(a + 1, b + 1) for a, b in zip(clo, chi, strict=True))
             np.divide(1.0, coarse.d[sl], out=coarse.dinv[sl])
-        coarse.ext = ex.build(coarse.m, coarse.th)
-        coarse.fold = fd.build(parent.m, coarse.m)
+        set_lists(parent, coarse)
         boxes = [(clo, chi) for _, _, clo, chi in ranges]
     return True

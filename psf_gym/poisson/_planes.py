@@ -1,14 +1,43 @@
-"""Prefix offsets for lists built plane by plane in parallel.
+"""Prefix offsets for lists built plane by plane in parallel, and deferred lists.
 
 The parallel list builders (``_extrap``, ``_fold``, ``_split_io.gather_changed``) count their
 entries per plane in one parallel pass, then fill each plane from its offset in a second one,
 so that the lists come out in C order, as a serial scan would make them.
+
+A coarse level's extrapolation and fold lists cost several scans of the level to build and
+pay off from the second application on: a warm update that runs one cycle applies those of
+level 1 once, where building them cost ~3x the dense kernel (100³ moving scene: 0.86 + 0.30
+ms to build against 0.28 + 0.14 ms dense). :class:`Deferred` stands in for them after a build
+and lets the first application run the dense reference kernel (bitwise the same result).
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit
+
+
+class Deferred:
+    """Lists of a level not built yet: the next ``dense`` applications run the dense
+    reference kernel, the one after them builds the lists.
+
+    Attributes:
+        dense: Dense applications left.
+        parent_m: The finer level's padded mask (what the fold lists are built from).
+    """
+
+    __slots__ = ("dense", "parent_m")
+
+    def __init__(self, dense: int, parent_m: np.ndarray | None = None) -> None:
+        self.dense = int(dense)
+        self.parent_m = parent_m
+
+    def take_dense(self) -> bool:
+        """Whether this application runs dense (and count it)."""
+        if self.dense > 0:
+            self.dense -= 1
+            return True
+        return False
 
 
 @njit(cache=True, fastmath=False)

@@ -28,6 +28,7 @@ from psf_gym.poisson import _warm as wk
 from psf_gym.poisson._fold import build as build_fold
 from psf_gym.poisson._fold import fold_level
 from psf_gym.poisson._patch import patch_levels
+from psf_gym.poisson._planes import Deferred
 
 if TYPE_CHECKING:
     from psf_gym.poisson.split_level import SplitFine
@@ -41,6 +42,10 @@ COARSE_DTYPE = np.float32
 float32 rounding is far below the 0.1 a cycle needs; the finest level's residual (the
 stopping test) is float64 either way. float32 doubles the SIMD lanes of their kernels, which
 are compute-bound (level 1 cost ~40% of a cycle in float64)."""
+DENSE_FIRST = 1
+"""Applications of a parallel coarse level's extrapolation and fold that run the dense kernels
+after each build or patch, before the lists are built (:class:`._planes.Deferred`; 0: build
+the lists with the level, the baseline)."""
 COARSEST_MAX_CELLS = 64
 """Coarsening stops once a level has at most this many cells."""
 PATCH = True
@@ -151,6 +156,18 @@ class Level:
         wk.relax_around(self.x, self.m, b, bc, const, self.s2, idx, count)
 
 
+def set_lists(parent: Level, coarse: Level) -> None:
+    """Give ``coarse`` the extrapolation and fold lists of its current masks: built now on
+    small levels, :class:`._planes.Deferred` (:data:`DENSE_FIRST` dense applications first) on
+    parallel ones."""
+    if coarse.parallel and DENSE_FIRST > 0:
+        coarse.ext = Deferred(DENSE_FIRST)
+        coarse.fold = Deferred(DENSE_FIRST, parent.m)
+    else:
+        coarse.ext = ex.build(coarse.m, coarse.th)
+        coarse.fold = build_fold(parent.m, coarse.m)
+
+
 def _coarse_shape(shape: tuple[int, int, int]) -> tuple[int, int, int]:
     return tuple((n + 1) // 2 for n in shape)
 
@@ -249,8 +266,7 @@ class Hierarchy:
             co.boundary_coefficients(parent.m, parent.th, not parent.coarse, coarse.m, coarse.th,
                                      coarse.d)
             np.divide(1.0, coarse.d, out=coarse.dinv)
-            coarse.ext = ex.build(coarse.m, coarse.th)
-            coarse.fold = build_fold(parent.m, coarse.m)
+            set_lists(parent, coarse)
             self.levels.append(coarse)
         self._coarse_ok = True
 

@@ -138,12 +138,13 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
     stored = False
     while rel > prob.tol and it < max_iter and rel < STALL * prev:
         refresh_threads()
+        if stored:  # (folded only when a next cycle needs it: usually none does)
+            fold_level(coarse, FOLD_WEIGHT)
         _correction_cycle(levels, 1, omega)
         base.add_prolonged(coarse)
         base.sweep(base.dummy, bc, True, omega, NU_FINE)
         # The answer, its exact test and the next cycle's right-hand side in one pass.
         r2 = km.residual_store_restrict(base.x, base.m, bc, inv_s2, h, coarse.b)
-        fold_level(coarse, FOLD_WEIGHT)
         prev, rel, it, stored = rel, math.sqrt(r2) / prob.fnorm, it + 1, True
     if not math.isfinite(rel):
         raise _diverged(omega)

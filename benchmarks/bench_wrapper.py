@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import time
 from contextlib import contextmanager
+from functools import partial
 
 import gymnasium as gym
 import numba as nb
@@ -32,7 +33,13 @@ import numpy as np
 import psf_gym.envs  # noqa: F401
 from psf_gym.envs import ENV_IDS
 from psf_gym.field import SafetyFunction
-from psf_gym.interior import INTERIOR_LAYERS, _fill, _first_free_mean, extend_interior
+from psf_gym.interior import (
+    INTERIOR_LAYERS,
+    _fill,
+    _first_free_mean,
+    extend_interior,
+    extend_interior_rate,
+)
 from psf_gym.poisson import _shell, local, mixed, multigrid, solve
 from psf_gym.wrappers import PSFSafetyWrapper
 from psf_gym.wrappers.psf_safety import WARM_TOL
@@ -208,22 +215,17 @@ def field_stage(repeats: int) -> dict:
     h = solve(free, grid.spacing).h
     psf = SafetyFunction(grid, extend_interior(h, free))
     clock = [0.0]
-    spare = [np.empty(grid.shape)]
+    produce = partial(extend_interior_rate, h, free, INTERIOR_LAYERS)
 
     def ours() -> None:
-        prev = psf.h
-        out = extend_interior(h, free, INTERIOR_LAYERS, out=spare[0])
         clock[0] += 0.01
-        psf.update(out, clock[0], copy=False)
-        prev.setflags(write=True)
-        spare[0] = prev
-        del prev
+        psf.advance(clock[0], produce)  # what PSFPipeline runs on a warm build
 
     def previous() -> None:
         label = np.empty(grid.shape, dtype=np.int16)
         _previous_layers(free, INTERIOR_LAYERS, label)
         out = np.empty_like(h)
-        _fill(h, label, max(float(_first_free_mean(h, label)), 0.0), INTERIOR_LAYERS, out)
+        _fill(h, label, max(float(_first_free_mean(h, free)), 0.0), INTERIOR_LAYERS, out)
         clock[0] += 0.01
         psf.update(out, clock[0])
 

@@ -156,6 +156,34 @@ class SafetyFunction:
         rate.setflags(write=False)
         self._h, self._rate, self._t, self._bounds = h, rate, tn, {}
 
+    def advance(self, t: float, produce) -> None:
+        """:meth:`update` with samples that ``produce`` writes along with their ∂h/∂t.
+
+        Args:
+            t: Time stamp [s], > the current one.
+            produce: ``produce(prev, inv_dt, h, rate) -> int`` fills the fresh float64 arrays
+                ``h`` (new samples) and ``rate`` (exactly ``(h - prev) * inv_dt``, as
+                :meth:`update` computes it) from the current samples ``prev`` and ``inv_dt =
+                1 / (t - t_prev)``; returns the non-finite count of ``h``. E.g. ``partial(
+                psf_gym.interior.extend_interior_rate, h, free, layers)`` (one pass).
+
+        Raises:
+            InvalidParameterError: If ``t`` does not increase.
+            InvalidInputError: If ``produce`` reports non-finite samples.
+        """
+        tn = float(check_finite("t", t, shape=()))
+        if not tn > self._t:
+            raise InvalidParameterError(
+                f"update time must increase: got t={tn} s, current t={self._t} s"
+            )
+        h, rate = np.empty_like(self._h), np.empty_like(self._h)
+        bad = int(produce(self._h, 1.0 / (tn - self._t), h, rate))
+        if bad:
+            raise InvalidInputError(f"the new samples contain {bad} non-finite value(s)")
+        h.setflags(write=False)
+        rate.setflags(write=False)
+        self._h, self._rate, self._t, self._bounds = h, rate, tn, {}
+
     def _zero_rate(self) -> np.ndarray:
         if self._zeros is None:
             self._zeros = np.zeros_like(self._h)

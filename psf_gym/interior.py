@@ -22,6 +22,8 @@ with no certified velocity but braking.
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 import numpy as np
 
@@ -37,22 +39,8 @@ _X_BLOCKS = 4
 
 
 @nb.njit(parallel=True, cache=True, boundscheck=False)
-def _layers(free, cap, label):
-    """6-connected (city-block) distance of each occupied cell to the free set, capped at
-    ``cap``; 0 on free cells (``label``: int16).
-
-    The L1 metric is separable: the exact capped transform is three 1-D min-plus passes with
-    the kernel |δ|, each a forward and a backward sweep of ``d = min(d, d_prev + 1)``. The x
-    pass runs along i over contiguous blocks of rows (SIMD loops, no branch), the
-    :data:`_X_BLOCKS` blocks of j in parallel; the y and z passes stay inside one i-slab,
-    slabs in parallel; the y pass carries its running row in a buffer (SIMD), and the z
-    sweep follows the contiguous axis, so it walks k outermost and the ny rows of a slab
-    are independent chains. Same labels as two raster sweeps over
-    the half-neighbourhoods, which branched on every cell (1.9x slower at 100³, the pass
-    alone, warm cache). Capping inside the passes is exact: a minimum below ``cap`` is
-    reached through terms that are all below ``cap``. Integer minima: the labels do not
-    depend on the thread count.
-    """
+def _layers_x(free, cap, label):
+    """Labels before the y and z passes of :func:`_layers`: init and the x pass."""
     nx, ny, nz = free.shape
     c, one, zero = np.int16(cap), np.int16(1), np.int16(0)
     for i in nb.prange(nx):
@@ -69,50 +57,83 @@ def _layers(free, cap, label):
             for j in range(j0, j1):
                 for k in range(nz):
                     label[i, j, k] = min(label[i, j, k], np.int16(label[i + 1, j, k] + one))
-    for i in nb.prange(nx):
-        # y: the running minimum is carried in a separate row buffer; reading it back from
-        # the row just written kept the loop scalar (7.6x slower, this pass alone at 100³).
-        run = np.empty(nz, dtype=np.int16)
-        for k in range(nz):
-            run[k] = label[i, 0, k]
-        for j in range(1, ny):
-            cur = label[i, j]
-            for k in range(nz):
-                v = min(cur[k], np.int16(run[k] + one))
-                run[k] = v
-                cur[k] = v
-        for k in range(nz):
-            run[k] = label[i, ny - 1, k]
-        for j in range(ny - 2, -1, -1):
-            cur = label[i, j]
-            for k in range(nz):
-                v = min(cur[k], np.int16(run[k] + one))
-                run[k] = v
-                cur[k] = v
-        for k in range(1, nz):
-            for j in range(ny):
-                label[i, j, k] = min(label[i, j, k], np.int16(label[i, j, k - 1] + one))
-        for k in range(nz - 2, -1, -1):
-            for j in range(ny):
-                label[i, j, k] = min(label[i, j, k], np.int16(label[i, j, k + 1] + one))
 
 
 @nb.njit(inline="always")
-def _touches_layer_one(label, i, j, k):
-    nx, ny, nz = label.shape
-    return ((i > 0 and label[i - 1, j, k] == 1) or (i < nx - 1 and label[i + 1, j, k] == 1)
-            or (j > 0 and label[i, j - 1, k] == 1) or (j < ny - 1 and label[i, j + 1, k] == 1)
-            or (k > 0 and label[i, j, k - 1] == 1) or (k < nz - 1 and label[i, j, k + 1] == 1))
+def _layers_yz(label, i, run):
+    # The y and z passes of slab i (``run``: an (nz,) int16 buffer).
+    ny, nz = label.shape[1], label.shape[2]
+    one = np.int16(1)
+    # y: the running minimum is carried in a separate row buffer; reading it back from the
+    # row just written kept the loop scalar (7.6x slower, this pass alone at 100³).
+    for k in range(nz):
+        run[k] = label[i, 0, k]
+    for j in range(1, ny):
+        cur = label[i, j]
+        for k in range(nz):
+            v = min(cur[k], np.int16(run[k] + one))
+            run[k] = v
+            cur[k] = v
+    for k in range(nz):
+        run[k] = label[i, ny - 1, k]
+    for j in range(ny - 2, -1, -1):
+        cur = label[i, j]
+        for k in range(nz):
+            v = min(cur[k], np.int16(run[k] + one))
+            run[k] = v
+            cur[k] = v
+    for k in range(1, nz):
+        for j in range(ny):
+            label[i, j, k] = min(label[i, j, k], np.int16(label[i, j, k - 1] + one))
+    for k in range(nz - 2, -1, -1):
+        for j in range(ny):
+            label[i, j, k] = min(label[i, j, k], np.int16(label[i, j, k + 1] + one))
 
 
 @nb.njit(parallel=True, cache=True, boundscheck=False)
-def _first_free_mean(h, label):
-    """Mean value of the free cells with an occupied 6-neighbour (the first free layer).
+def _layers_slabs(label):
+    for i in nb.prange(label.shape[0]):
+        _layers_yz(label, i, np.empty(label.shape[2], dtype=np.int16))
 
-    Per-slab partial sums added in slab order, so the mean does not depend on the thread
-    count; the rows' interior cells (no grid face next to them) are a branch-free loop into
-    elementwise accumulators over k (a scalar float sum cannot be vectorized without
-    reassociating it).
+
+def _layers(free, cap, label):
+    """6-connected (city-block) distance of each occupied cell to the free set, capped at
+    ``cap``; 0 on free cells (``label``: int16).
+
+    The L1 metric is separable: the exact capped transform is three 1-D min-plus passes with
+    the kernel |δ|, each a forward and a backward sweep of ``d = min(d, d_prev + 1)``. The x
+    pass (:func:`_layers_x`) runs along i over contiguous blocks of rows (SIMD loops, no
+    branch), the :data:`_X_BLOCKS` blocks of j in parallel; the y and z passes stay inside
+    one i-slab, slabs in parallel; the y pass carries its running row in a buffer (SIMD), and
+    the z sweep follows the contiguous axis, so it walks k outermost and the ny rows of a
+    slab are independent chains. Same labels as two raster sweeps over the
+    half-neighbourhoods, which branched on every cell (1.9x slower at 100³, the pass alone,
+    warm cache). Capping inside the passes is exact: a minimum below ``cap`` is reached
+    through terms that are all below ``cap``. Integer minima: the labels do not depend on
+    the thread count.
+    """
+    _layers_x(free, cap, label)
+    _layers_slabs(label)
+
+
+@nb.njit(inline="always")
+def _touches_blocked(free, i, j, k):
+    nx, ny, nz = free.shape
+    return ((i > 0 and not free[i - 1, j, k]) or (i < nx - 1 and not free[i + 1, j, k])
+            or (j > 0 and not free[i, j - 1, k]) or (j < ny - 1 and not free[i, j + 1, k])
+            or (k > 0 and not free[i, j, k - 1]) or (k < nz - 1 and not free[i, j, k + 1]))
+
+
+@nb.njit(parallel=True, cache=True, boundscheck=False)
+def _first_free_mean(h, free):
+    """Mean value of the free cells with a blocked 6-neighbour in the grid (the first free
+    layer: exactly the free cells next to a cell labelled 1).
+
+    It reads the mask only, so it runs before the labels and the fill can follow each slab's
+    labels (:func:`_layers_fill_rate`). Per-slab partial sums added in slab order, so the mean
+    does not depend on the thread count; the rows' interior cells (no grid face next to them)
+    are a branch-free loop into elementwise accumulators over k (a scalar float sum cannot be
+    vectorized without reassociating it).
     """
     nx, ny, nz = h.shape
     sums = np.zeros(nx)
@@ -127,16 +148,14 @@ def _first_free_mean(h, label):
             # (inner rows: only their two end cells here, the rest below)
             kstep = nz - 1 if inner and nz > 1 else 1
             for k in range(0, nz, kstep):
-                if label[i, j, k] == 0 and _touches_layer_one(label, i, j, k):
+                if free[i, j, k] and _touches_blocked(free, i, j, k):
                     total += h[i, j, k]
                     count += 1
             if inner and nz > 2:
-                lm, lp, jm, jp, row, hr = (label[i - 1, j], label[i + 1, j], label[i, j - 1],
-                                           label[i, j + 1], label[i, j], h[i, j])
+                fm, fp, jm, jp, row, hr = (free[i - 1, j], free[i + 1, j], free[i, j - 1],
+                                           free[i, j + 1], free[i, j], h[i, j])
                 for k in range(1, nz - 1):
-                    hit = (row[k] == 0) & ((lm[k] == 1) | (lp[k] == 1) | (jm[k] == 1)
-                                           | (jp[k] == 1) | (row[k - 1] == 1)
-                                           | (row[k + 1] == 1))
+                    hit = row[k] & ~(fm[k] & fp[k] & jm[k] & jp[k] & row[k - 1] & row[k + 1])
                     acc[k] += hr[k] if hit else 0.0
                     hits[k] += 1 if hit else 0
         for k in range(nz):
@@ -152,6 +171,11 @@ def _first_free_mean(h, label):
     return total / count if count else 0.0
 
 
+@nb.njit(inline="always")
+def _fill_value(hv, lab, slope, layers):
+    return hv if lab == 0 else -slope * min(lab, layers)
+
+
 @nb.njit(parallel=True, cache=True, boundscheck=False)
 def _fill(h, label, slope, layers, out):
     nx = h.shape[0]
@@ -160,8 +184,29 @@ def _fill(h, label, slope, layers, out):
     hf, lf, of = h.reshape(n), label.reshape(n), out.reshape(n)
     for i in nb.prange(nx):
         for c in range(i * step, (i + 1) * step):
-            lab = lf[c]
-            of[c] = hf[c] if lab == 0 else -slope * min(lab, layers)
+            of[c] = _fill_value(hf[c], lf[c], slope, layers)
+
+
+@nb.njit(parallel=True, cache=True, boundscheck=False)
+def _layers_fill_rate(label, h, prev, layers, slope, inv_dt, out, rate):
+    """The y and z label passes of each slab, then its fill and ``rate = (out - prev) *
+    inv_dt`` while the slab's labels are in cache (after :func:`_layers_x`); returns the
+    non-finite count of ``out``. Same values as :func:`_layers`, :func:`_fill` and the
+    field's difference (``psf_gym._field_kernels._difference``) in three passes."""
+    nx = h.shape[0]
+    bads = np.zeros(nx, dtype=np.int64)
+    for i in nb.prange(nx):
+        _layers_yz(label, i, np.empty(label.shape[2], dtype=np.int16))
+        lf, hf, pf, of, rf = label[i].ravel(), h[i].ravel(), prev[i].ravel(), out[i].ravel(), \
+            rate[i].ravel()
+        bad = 0
+        for c in range(lf.shape[0]):
+            v = _fill_value(hf[c], lf[c], slope, layers)
+            of[c] = v
+            bad += not math.isfinite(v)
+            rf[c] = (v - pf[c]) * inv_dt
+        bads[i] = bad
+    return bads.sum()
 
 
 def extend_interior(h: np.ndarray, free: np.ndarray, layers: int = INTERIOR_LAYERS,
@@ -196,7 +241,42 @@ def extend_interior(h: np.ndarray, free: np.ndarray, layers: int = INTERIOR_LAYE
     label = np.empty(h.shape, dtype=np.int16)
     # All cores only while the machine is otherwise idle (see psf_gym.poisson._threads).
     with kernel_threads():
+        slope = float(_first_free_mean(h, free))
         _layers(free, int(layers) + 1, label)
-        slope = float(_first_free_mean(h, label))
         _fill(h, label, max(slope, 0.0), int(layers), out)
     return out
+
+
+def extend_interior_rate(h: np.ndarray, free: np.ndarray, layers: int, prev: np.ndarray,
+                         inv_dt: float, out: np.ndarray, rate: np.ndarray) -> int:
+    """:func:`extend_interior` into ``out`` fused with ``rate = (out - prev) * inv_dt``.
+
+    The producer that :meth:`psf_gym.field.SafetyFunction.advance` takes (bind ``h``,
+    ``free`` and ``layers`` first): the labels' last passes, the fill and the difference run
+    slab by slab while each slab's labels are in cache. Bitwise :func:`extend_interior`
+    followed by ``SafetyFunction.update``'s difference.
+
+    Args:
+        h: (nx, ny, nz) float64 C-contiguous Poisson solution, 0 on occupied cells.
+        free: (nx, ny, nz) bool, the free cells of that solve.
+        layers: Number of graded occupied layers, 1..100.
+        prev: (nx, ny, nz) float64 previous samples.
+        inv_dt: 1 / (t - t_prev) [1/s].
+        out, rate: (nx, ny, nz) float64 C-contiguous outputs.
+
+    Returns:
+        Number of non-finite values written to ``out``.
+    """
+    if int(layers) != layers or not 1 <= layers <= 100:
+        raise InvalidParameterError(f"layers must be an integer in [1, 100], got {layers}")
+    h = np.ascontiguousarray(h, dtype=np.float64)
+    free = np.ascontiguousarray(free, dtype=np.bool_)
+    for name, a in (("free", free), ("prev", prev), ("out", out), ("rate", rate)):
+        if a.shape != h.shape:
+            raise InvalidParameterError(f"{name} has shape {a.shape}, h has shape {h.shape}")
+    label = np.empty(h.shape, dtype=np.int16)
+    with kernel_threads():
+        slope = max(float(_first_free_mean(h, free)), 0.0)
+        _layers_x(free, int(layers) + 1, label)
+        return int(_layers_fill_rate(label, h, prev, int(layers), slope, float(inv_dt), out,
+                                     rate))

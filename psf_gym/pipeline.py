@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from functools import partial
 from typing import NamedTuple
 
 import numpy as np
@@ -32,7 +33,7 @@ from psf_gym.buffer import buffer, discretization_margin
 from psf_gym.errors import EmptyFreeSpaceError, InvalidParameterError, UnknownOptionError
 from psf_gym.field import SafetyFunction
 from psf_gym.grid import VoxelGrid
-from psf_gym.interior import extend_interior
+from psf_gym.interior import extend_interior, extend_interior_rate
 from psf_gym.poisson import solve
 from psf_gym.shape_cache import ShapeCache
 
@@ -232,12 +233,15 @@ class PSFPipeline:
         self._met_tol = self.warm_tol if warm else self.tol
         if not res.converged:
             self._met_tol = float("inf")
-        h = extend_interior(res.h, free, self.interior_layers) if self.interior_layers else res.h
-        if warm:
-            # A fresh extension is handed over without a copy; the solver's own h stays the
-            # next warm start, so the field gets a copy of that one.
-            self.psf.update(h, t, copy=not self.interior_layers)
+        if warm and self.interior_layers:
+            # The extension and its ∂h/∂t in one pass, into the field's fresh arrays; the
+            # solver's own h stays the next warm start.
+            self.psf.advance(t, partial(extend_interior_rate, res.h, free, self.interior_layers))
+        elif warm:
+            self.psf.update(res.h, t)  # (a copy: res.h is the next warm start)
         else:
+            h = extend_interior(res.h, free, self.interior_layers) if self.interior_layers \
+                else res.h
             self.psf = SafetyFunction(self.grid, h, t=t)
         self.free = free
         t4 = time.perf_counter()

@@ -61,6 +61,10 @@ def test_resuming_from_a_result_is_bitwise_the_array_warm_start(resumed):
     assert len(resumed) == len(masks) - 2 and min(resumed) > 0
     for r, free in zip(out, masks[1:], strict=True):
         assert r.converged and np.all(r.h[~free] == 0.0) and np.all(r.h[free] > 0.0)
+    # The patched hierarchy kept its free-cell count from the changed cells alone.
+    from psf_gym.poisson.hierarchy import get_hierarchy
+
+    assert get_hierarchy((N, N, N)).levels[0].nfree == np.count_nonzero(masks[-1])
 
 
 def test_another_solve_in_between_drops_the_kept_iterate(resumed):

@@ -195,6 +195,7 @@ class Hierarchy:
         self._split_ok = False
         self._twins: dict[int, SplitFine] = {}
         self._pending: list | None = None  # changed fine boxes since the last valid coarsening
+        self._patched: np.ndarray | None = None  # the mask the last patch brought _last to
         self.shell = None  # warm-start shell buffers (multigrid, ._shell), made on first use
         # The h whose float32 image is split_twin(0).x (a loose warm solve's answer, .mixed).
         self._resume: weakref.ref | None = None
@@ -234,8 +235,9 @@ class Hierarchy:
             Number of free fine cells.
         """
         fine = self._all[0]
+        patched, self._patched = self._patched, None
         if (self._last is not None and spacing == fine.spacing
-                and np.array_equal(free, self._last)):
+                and (free is patched or np.array_equal(free, self._last))):
             if self._coarse_ok:
                 return fine.nfree  # same free set: masks and coefficients still valid
         else:
@@ -283,8 +285,10 @@ class Hierarchy:
         """
         wk.patch_mask(self._all[0].m, free, idx, count)
         sel = tuple(idx[:count].T)
+        now_free = int(np.count_nonzero(free[sel]))  # of the changed cells
         self._last[sel] = free[sel]
-        self._all[0].nfree = int(np.count_nonzero(free))
+        self._all[0].nfree += 2 * now_free - count
+        self._patched = free  # build(free) next: no need to compare the masks again
         if self._coarse_ok:
             self._pending = []  # the coarse levels are valid for the mask before this patch
         if self._pending is not None and count:
@@ -302,6 +306,7 @@ class Hierarchy:
         """Forget the cached free set so that the next :meth:`build` rebuilds every level."""
         self._last = None
         self._pending = None
+        self._patched = None
         self._resume = None
 
     def keep_iterate(self, h: np.ndarray) -> None:

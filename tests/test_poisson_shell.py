@@ -45,6 +45,62 @@ def test_dilation_is_the_city_block_ball_around_the_cells(seed, radius):
     assert _shell.dilate(idx, len(idx), mark, radius, small) == -1  # does not fit
 
 
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(0, 7))
+def test_row_lists_are_the_dilation_and_its_flat_cells(seed, radius):
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(v) for v in rng.integers(1, 14, 3))
+    free = rng.random(shape) < 0.7
+    seeds = rng.random(shape) < 0.03
+    seeds.flat[rng.integers(0, seeds.size)] = True
+    idx = np.argwhere(seeds).astype(np.int64) + 1
+    m = np.zeros(sp.split_shape(shape), dtype=np.uint8)
+    sio.load_mask(m, free)
+    cells = np.empty((seeds.size, 3), dtype=np.int64)
+    mark = np.zeros(tuple(n + 2 for n in shape), dtype=np.uint8)
+    n = _shell.dilate(idx, len(idx), mark, radius, cells)
+    _shell.unmark(mark, cells, n)
+    lin, kn = np.empty(seeds.size, np.int64), np.empty((seeds.size, 2), np.int64)
+    red, count = _shell.flat_cells(cells, n, m, lin, kn)
+    sh = _shell.Shell(shape)
+    lin2, kn2 = np.empty(seeds.size, np.int64), np.empty((seeds.size, 2), np.int64)
+    got_red, got = _shell.shell_lists(idx, len(idx), radius, *shape, m, sh.mark, sh.span,
+                                      sh.rows, lin2, kn2, n)
+    assert (got_red, got) == (red, count)
+    # The same cells of each colour with the same neighbours (order within a colour is free:
+    # the cells of one colour update independently).
+    for lo, hi in ((0, red), (red, count)):
+        want = sorted(zip(lin[lo:hi], kn[lo:hi, 0], kn[lo:hi, 1], strict=True))
+        have = sorted(zip(lin2[lo:hi], kn2[lo:hi, 0], kn2[lo:hi, 1], strict=True))
+        assert want == have
+    assert not sh.mark.any() and not sh.span.any()  # left clean for the next call
+    if n:  # one cell over the cap: nothing listed, buffers still clean
+        assert _shell.shell_lists(idx, len(idx), radius, *shape, m, sh.mark, sh.span, sh.rows,
+                                  lin2, kn2, n - 1) == (-1, -1)
+        assert not sh.mark.any() and not sh.span.any()
+
+
+def test_serial_passes_are_bitwise_the_parallel_ones():
+    rng = np.random.default_rng(2)
+    shape = (20, 18, 17)
+    free = rng.random(shape) < 0.8
+    m = np.zeros(sp.split_shape(shape), dtype=np.uint8)
+    sio.load_mask(m, free)
+    x = rng.random(m.shape).astype(np.float32) * m
+    idx = np.argwhere(rng.random(shape) < 0.01).astype(np.int64) + 1
+    sh = _shell.Shell(shape)
+    lin, kn = np.empty(free.size, np.int64), np.empty((free.size, 2), np.int64)
+    red, count = _shell.shell_lists(idx, len(idx), 4, *shape, m, sh.mark, sh.span, sh.rows,
+                                    lin, kn, free.size)
+    assert count > 100
+    a, b = x.copy(), x.copy()
+    args = (lin, kn, red, count, x.shape[2] * x.shape[3], x.shape[3], -4e-4, 1.3, 3)
+    _shell.sor_passes(a.reshape(-1), *args)
+    _shell.sor_passes_ser(b.reshape(-1), *args)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, x)
+
+
 def test_passes_are_red_black_sor_on_the_listed_free_cells():
     rng = np.random.default_rng(1)
     shape = (9, 8, 7)
@@ -101,8 +157,8 @@ def test_loose_warm_update_uses_the_smaller_shell(monkeypatch):
     free0, free1 = _scene(n, 0.0), _scene(n, 0.5 / n)
     ref = poisson.solve(free0, 1.0 / n, tol=1e-8)
     radii = []
-    real = _shell.dilate
-    monkeypatch.setattr(_shell, "dilate", lambda *a: radii.append(a[3]) or real(*a))
+    real = _shell.shell_lists
+    monkeypatch.setattr(_shell, "shell_lists", lambda *a: radii.append(a[2]) or real(*a))
     for tol, loose, radius in ((3e-3, True, _shell.LOOSE_RADIUS), (1e-4, True, _shell.RADIUS),
                                (3e-3, False, _shell.RADIUS)):
         monkeypatch.setattr(mixed, "LOOSE", loose)

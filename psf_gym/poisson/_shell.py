@@ -11,9 +11,10 @@ scene with one obstacle moved 1 cm (389 changed cells) the residual after one cy
 1.16e-2 to 1.8e-3 and after two from 5.5e-4 to 6.1e-5 (below 1e-4: two cycles instead of
 three); with all ten moved (5056 cells) the shell is too large and nothing changes.
 
-The shell is found by a breadth-first dilation of the changed cells (each cell visited once,
-through blocked cells too) into a reusable mark array; the passes cost ``PASSES`` x the shell's
-free cells, so a large change (many obstacles moved, where the shell grows to a good part of
+The shell (the city-block ball around the changed cells, through blocked cells too) is
+listed row by row (:func:`shell_lists`: k-intervals marked in a reusable array; the
+breadth-first :func:`dilate` with :func:`flat_cells` is its reference); the passes cost
+``PASSES`` x the shell's free cells, so a large change (many obstacles moved, where the shell grows to a good part of
 the grid and a cycle is saved less often) skips them: above :data:`MAX_WORK` cell updates per
 grid cell the solver keeps the plain 3x3x3 Gauss-Seidel pass of ``relax_around``.
 """
@@ -41,6 +42,8 @@ OMEGA = 1.3
 1.1e-4 after two cycles; radius 10, 6 passes, ω 1.0 1.3e-4)."""
 MAX_WORK = 0.5
 """Largest ``passes x shell cells`` per grid cell for which the passes run."""
+PARALLEL_MIN_FREE = 65536
+"""Shells with at least this many free cells relax on all threads (:func:`sor_passes`)."""
 LOOSE_RADIUS = 6
 LOOSE_PASSES = 4
 """Shell of the loose warm update (:func:`.mixed.solve_loose`, ``tol`` >= 1e-3: the moving-scene
@@ -53,7 +56,8 @@ process, 2 threads, 228 solves each: 16.6 ms (radius 8) against 15.3 ms (radius 
 
 @njit(cache=True, fastmath=False)
 def dilate(idx, count, mark, radius, out):
-    """Cells within city-block distance ``radius`` of ``idx[:count]``, breadth first.
+    """Cells within city-block distance ``radius`` of ``idx[:count]``, breadth first (with
+    :func:`flat_cells`, the reference of :func:`shell_lists`).
 
     Args:
         idx: (cap, 3) int64 padded natural indices of the changed cells.
@@ -151,13 +155,34 @@ def flat_cells(cells, n, m, lin, kn):
     return red, count
 
 
+@njit(inline="always")
+def _passes(x, lin, kn, red, count, si, sj, srhs, omega, passes, parallel):
+    for _ in range(passes):
+        for lo, hi in ((0, red), (red, count)):
+            if parallel:
+                for c in prange(lo, hi):
+                    _relax_cell(x, lin, kn, c, si, sj, srhs, omega)
+            else:
+                for c in range(lo, hi):
+                    _relax_cell(x, lin, kn, c, si, sj, srhs, omega)
+
+
+@njit(inline="always")
+def _relax_cell(x, lin, kn, c, si, sj, srhs, omega):
+    p = lin[c]
+    g = (x[p - si] + x[p + si] + x[p - sj] + x[p + sj] + x[kn[c, 0]] + x[kn[c, 1]]
+         - srhs) / 6.0
+    v = x[p]
+    x[p] = v + omega * (g - v)
+
+
 @njit(parallel=True, cache=True, fastmath=False)
 def sor_passes(x, lin, kn, red, count, si, sj, srhs, omega, passes):
-    """``passes`` red-black SOR passes over the cells listed by :func:`flat_cells`.
+    """``passes`` red-black SOR passes over the cells listed by :func:`shell_lists`.
 
     Args:
         x: Split iterate, raveled (C order).
-        lin, kn, red, count: Output of :func:`flat_cells`.
+        lin, kn, red, count: Output of :func:`shell_lists`.
         si, sj: Flat strides of the i and j axes.
         srhs: ``spacing^2 · f`` (constant right-hand side).
         omega: Over-relaxation factor.
@@ -166,14 +191,103 @@ def sor_passes(x, lin, kn, red, count, si, sj, srhs, omega, passes):
     Cells outside the list are fixed data. All six neighbours of a cell have the other colour,
     so the cells of one colour update independently (in parallel, bitwise the serial order).
     """
-    for _ in range(passes):
-        for lo, hi in ((0, red), (red, count)):
-            for c in prange(lo, hi):
-                p = lin[c]
-                g = (x[p - si] + x[p + si] + x[p - sj] + x[p + sj] + x[kn[c, 0]] + x[kn[c, 1]]
-                     - srhs) / 6.0
-                v = x[p]
-                x[p] = v + omega * (g - v)
+    _passes(x, lin, kn, red, count, si, sj, srhs, omega, passes, True)
+
+
+@njit(cache=True, fastmath=False)
+def sor_passes_ser(x, lin, kn, red, count, si, sj, srhs, omega, passes):
+    """:func:`sor_passes` on one thread (bitwise the same): below :data:`PARALLEL_MIN_FREE`
+    listed cells the two parallel regions per pass cost more than they save (100³ moving
+    scene, 15.6k cells, 4 passes: 0.48 ms serial against 0.83 ms on 2 threads)."""
+    _passes(x, lin, kn, red, count, si, sj, srhs, omega, passes, False)
+
+
+@njit(cache=True, fastmath=False)
+def shell_lists(idx, count, radius, n0, n1, n2, m, mark, span, rows, lin, kn, cap):
+    """The free cells within city-block distance ``radius`` of ``idx[:count]``, as the
+    split-layout lists of :func:`flat_cells` (red first), built row by row.
+
+    Each changed cell marks, in every row (i, j) within ``radius`` of it, the k-interval that
+    its city-block ball covers there; the rows are then scanned over the span they were
+    marked in. Same cells as :func:`dilate` (the ball clipped to the grid box: city-block
+    paths stay in the box) followed by :func:`flat_cells`, without the breadth-first queue
+    (100³ moving scene, ~200 changed cells, radius 6: 0.88 ms for those two).
+
+    Args:
+        idx: (cap, 3) int64 padded natural indices of the changed cells.
+        count: Number of them.
+        radius: Dilation [cells].
+        n0, n1, n2: Interior grid shape.
+        m: Split uint8 mask (see ``_split``).
+        mark: Padded natural uint8 array, 0 on entry and on return.
+        span: (2, n0 + 2, n1 + 2) int64, 0 on entry and on return: each row's marked k-span.
+        rows: (>= (n0 + 2) * (n1 + 2), 2) int64 scratch: the touched rows.
+        lin, kn: Outputs as in :func:`flat_cells` (at least ``cap`` entries).
+        cap: Most shell cells (free or not) to accept.
+
+    Returns:
+        (number of red cells, number of free cells), or (-1, -1) when the shell has more than
+        ``cap`` cells (nothing listed).
+    """
+    d1, d2, d3 = m.shape[1], m.shape[2], m.shape[3]
+    nrows = 0
+    for c in range(count):
+        i0, j0, k0 = idx[c, 0], idx[c, 1], idx[c, 2]
+        for i in range(max(1, i0 - radius), min(n0, i0 + radius) + 1):
+            rem = radius - abs(i - i0)
+            for j in range(max(1, j0 - rem), min(n1, j0 + rem) + 1):
+                r = rem - abs(j - j0)
+                lo, hi = max(1, k0 - r), min(n2, k0 + r)
+                if span[1, i, j] == 0:  # first touch (a marked span ends at k >= 1)
+                    rows[nrows, 0], rows[nrows, 1] = i, j
+                    nrows += 1
+                    span[0, i, j], span[1, i, j] = lo, hi
+                else:
+                    span[0, i, j] = min(span[0, i, j], lo)
+                    span[1, i, j] = max(span[1, i, j], hi)
+                row = mark[i, j]
+                for k in range(lo, hi + 1):
+                    row[k] = 1
+    total = 0
+    for r in range(nrows):
+        i, j = rows[r, 0], rows[r, 1]
+        row = mark[i, j]
+        for k in range(span[0, i, j], span[1, i, j] + 1):
+            total += row[k]
+    listed = 0
+    red = 0
+    if total <= cap:
+        for color in range(2):
+            if color == 1:
+                red = listed
+            for r in range(nrows):
+                i, j = rows[r, 0], rows[r, 1]
+                row = mark[i, j]
+                # this colour's cells of the row: padded k of parity color + i + j
+                k1 = span[0, i, j]
+                k1 += (color + i + j + k1) & 1
+                for kp in range(k1, span[1, i, j] + 1, 2):
+                    if row[kp] == 0:
+                        continue
+                    par, q = _pos(kp)
+                    if not m[par, i, j, q]:
+                        continue
+                    pl, ql = _pos(kp - 1)
+                    pr, qr = _pos(kp + 1)
+                    lin[listed] = ((par * d1 + i) * d2 + j) * d3 + q
+                    kn[listed, 0] = ((pl * d1 + i) * d2 + j) * d3 + ql
+                    kn[listed, 1] = ((pr * d1 + i) * d2 + j) * d3 + qr
+                    listed += 1
+    for r in range(nrows):
+        i, j = rows[r, 0], rows[r, 1]
+        row = mark[i, j]
+        for k in range(span[0, i, j], span[1, i, j] + 1):
+            row[k] = 0
+        span[0, i, j] = 0
+        span[1, i, j] = 0
+    if total > cap:
+        return -1, -1
+    return red, listed
 
 
 def _cells_cap(size: int, passes: int) -> int:
@@ -185,10 +299,12 @@ class Shell:
     """Reusable buffers of the shell relaxation for one grid shape."""
 
     def __init__(self, shape: tuple[int, int, int]):
+        self.shape = tuple(int(n) for n in shape)
         self.mark = np.zeros(tuple(n + 2 for n in shape), dtype=np.uint8)
+        self.span = np.zeros((2, shape[0] + 2, shape[1] + 2), dtype=np.int64)
+        self.rows = np.empty(((shape[0] + 2) * (shape[1] + 2), 2), dtype=np.int64)
         self._size = int(np.prod(shape))
         cap = _cells_cap(self._size, min(PASSES, LOOSE_PASSES))
-        self.cells = np.empty((cap, 3), dtype=np.int64)
         self.lin = np.empty(cap, dtype=np.int64)
         self.kn = np.empty((cap, 2), dtype=np.int64)
 
@@ -204,12 +320,12 @@ class Shell:
             False when the shell is too large for :data:`MAX_WORK` (nothing changed).
         """
         radius, passes = (LOOSE_RADIUS, LOOSE_PASSES) if loose else (RADIUS, PASSES)
-        cells = self.cells[: _cells_cap(self._size, passes)]
-        n = int(dilate(idx, count, self.mark, radius, cells))
-        unmark(self.mark, cells, n if n >= 0 else len(cells))
-        if n < 0:
+        cap = min(_cells_cap(self._size, passes), len(self.lin))  # (PASSES set after init)
+        red, free = shell_lists(idx, count, radius, *self.shape, m, self.mark, self.span,
+                                self.rows, self.lin, self.kn, cap)
+        if red < 0:
             return False
-        red, free = flat_cells(cells, n, m, self.lin, self.kn)
         si, sj = x.shape[2] * x.shape[3], x.shape[3]
-        sor_passes(x.reshape(-1), self.lin, self.kn, red, free, si, sj, s2 * bc, OMEGA, passes)
+        run = sor_passes if free >= PARALLEL_MIN_FREE else sor_passes_ser
+        run(x.reshape(-1), self.lin, self.kn, red, free, si, sj, s2 * bc, OMEGA, passes)
         return True

@@ -14,9 +14,10 @@ three); with all ten moved (5056 cells) the shell is too large and nothing chang
 The shell (the city-block ball around the changed cells, through blocked cells too) is
 listed row by row (:func:`shell_lists`: k-intervals marked in a reusable array; the
 breadth-first :func:`dilate` with :func:`flat_cells` is its reference); the passes cost
-``PASSES`` x the shell's free cells, so a large change (many obstacles moved, where the shell grows to a good part of
-the grid and a cycle is saved less often) skips them: above :data:`MAX_WORK` cell updates per
-grid cell the solver keeps the plain 3x3x3 Gauss-Seidel pass of ``relax_around``.
+``PASSES`` x the shell's free cells, so a large change (many obstacles moved, where the
+shell grows to a good part of the grid and a cycle is saved less often) skips them: above
+:data:`MAX_WORK` cell updates per grid cell the solver keeps the plain 3x3x3 Gauss-Seidel
+pass of ``relax_around``.
 """
 
 from __future__ import annotations

@@ -232,6 +232,7 @@ def shell_lists(idx, count, radius, n0, n1, n2, m, mark, span, rows, lin, kn, ca
     """
     d1, d2, d3 = m.shape[1], m.shape[2], m.shape[3]
     nrows = 0
+    total = 0
     for c in range(count):
         i0, j0, k0 = idx[c, 0], idx[c, 1], idx[c, 2]
         for i in range(max(1, i0 - radius), min(n0, i0 + radius) + 1):
@@ -248,13 +249,8 @@ def shell_lists(idx, count, radius, n0, n1, n2, m, mark, span, rows, lin, kn, ca
                     span[1, i, j] = max(span[1, i, j], hi)
                 row = mark[i, j]
                 for k in range(lo, hi + 1):
+                    total += 1 - row[k]  # (cells newly marked)
                     row[k] = 1
-    total = 0
-    for r in range(nrows):
-        i, j = rows[r, 0], rows[r, 1]
-        row = mark[i, j]
-        for k in range(span[0, i, j], span[1, i, j] + 1):
-            total += row[k]
     listed = 0
     red = 0
     if total <= cap:

@@ -141,18 +141,27 @@ def geom_shapes(model: mujoco.MjModel, data: mujoco.MjData, geoms) -> list:
     from psf_gym.envs.hull_distance import mesh_shape
 
     shapes = []
+    # (Each access to a MuJoCo array property, and each comparison with an mjtGeom member,
+    # goes through the bindings: read them once; this runs every control step.)
+    xpos, xmat, sizes, kinds = data.geom_xpos, data.geom_xmat, model.geom_size, model.geom_type
     for gid in np.asarray(geoms).tolist():
-        c, rot = data.geom_xpos[gid].copy(), data.geom_xmat[gid].reshape(3, 3).copy()
-        size, kind = model.geom_size[gid], model.geom_type[gid]
-        if kind == mujoco.mjtGeom.mjGEOM_BOX:
+        c, rot = xpos[gid].copy(), xmat[gid].reshape(3, 3).copy()
+        size, kind = sizes[gid], int(kinds[gid])
+        if kind == _BOX:
             shapes.append(g.Box(c, size.copy(), rot))
-        elif kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+        elif kind == _SPHERE:
             shapes.append(g.Sphere(c, float(size[0])))
-        elif kind == mujoco.mjtGeom.mjGEOM_CAPSULE:
+        elif kind == _CAPSULE:
             axis = rot[:, 2] * size[1]
             shapes.append(g.Capsule(c - axis, c + axis, float(size[0])))
-        elif kind == mujoco.mjtGeom.mjGEOM_MESH:
+        elif kind == _MESH:
             shapes.append(mesh_shape(model, data, gid))
         else:
-            raise TypeError(f"geom {gid} has a type without an analytic shape: {kind}")
+            raise TypeError(f"geom {gid} has a type without an analytic shape: "
+                            f"{mujoco.mjtGeom(kind)}")
     return shapes
+
+
+_BOX, _SPHERE, _CAPSULE, _MESH = (int(mujoco.mjtGeom.mjGEOM_BOX), int(mujoco.mjtGeom.mjGEOM_SPHERE),
+                                  int(mujoco.mjtGeom.mjGEOM_CAPSULE),
+                                  int(mujoco.mjtGeom.mjGEOM_MESH))

@@ -1,5 +1,6 @@
 """A warm solve from an earlier solve's PoissonResult: the loose update continues from its own
-float32 iterate (no load of ``h``), with bitwise the answer of the array warm start."""
+float32 iterate (no load of ``h``) and from its last restriction, patched around the changed
+cells; without the restriction, bitwise the answer of the array warm start."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import numpy as np
 import pytest
 from test_poisson import scene
 
-from psf_gym.poisson import mixed, multigrid, solve
+from psf_gym.poisson import _warm_start, mixed, solve
 from psf_gym.poisson.hierarchy import invalidate_cache
 
 N = 48
@@ -23,8 +24,8 @@ def _masks(steps: int) -> list[np.ndarray]:
 def resumed(monkeypatch) -> list[int]:
     """Changed-cell counts of every warm solve that carried its iterate over."""
     calls = []
-    real = multigrid.resume_changed
-    monkeypatch.setattr(multigrid, "resume_changed",
+    real = _warm_start.resume_changed
+    monkeypatch.setattr(_warm_start, "resume_changed",
                         lambda x, m, idx, count, out: calls.append(count) or real(x, m, idx,
                                                                                    count, out))
     invalidate_cache()
@@ -49,11 +50,12 @@ def _assert_same(a, b):
                                                               rb.converged)
 
 
-def test_resuming_from_a_result_is_bitwise_the_array_warm_start(resumed):
+def test_resuming_from_a_result_is_bitwise_the_array_warm_start(resumed, monkeypatch):
     s = 1.0 / N
     masks = _masks(6)
     ref = _chain(masks, s, LOOSE_TOL, as_result=False)
     assert resumed == []
+    monkeypatch.setattr(mixed, "CARRY_RESTRICTION", False)
     out = _chain(masks, s, LOOSE_TOL, as_result=True)
     _assert_same(out, ref)
     # Every warm step but the first (a cold solve keeps no float32 iterate) carried it over,
@@ -75,6 +77,24 @@ def test_another_solve_in_between_drops_the_kept_iterate(resumed):
     # A solve of the same shape between the steps overwrites the cached iterate: each step
     # then loads its initial instead, with the same answers.
     out = _chain(masks, s, LOOSE_TOL, as_result=True, between=lambda: solve(other, s, tol=1e-3))
+    assert resumed == []
+    _assert_same(out, ref)
+
+
+@pytest.mark.parametrize("warm", [False, True])
+def test_a_solve_of_a_nearby_mask_in_between_drops_the_kept_iterate(resumed, warm):
+    # Even one whose mask differs from the next step's in a few cells only: it overwrote the
+    # iterate, and nothing of it may be carried over.
+    s = 1.0 / N
+    masks = _masks(4)
+    ref = _chain(masks, s, LOOSE_TOL, as_result=False)
+    near = masks[2].copy()
+    near[N // 2, N // 2, 1:3] = ~near[N // 2, N // 2, 1:3]
+
+    def between():
+        solve(near, s, tol=LOOSE_TOL, initial=ref[0].h.copy() if warm else None)
+
+    out = _chain(masks, s, LOOSE_TOL, as_result=True, between=between)
     assert resumed == []
     _assert_same(out, ref)
 
@@ -125,4 +145,37 @@ def test_pipeline_warm_builds_carry_the_iterate_over(resumed):
     assert len(resumed) == 3  # every warm build but the first after the cold one
     ref = _chain(masks, grid.spacing, LOOSE_TOL, as_result=False)
     for a, r in zip(sols[1:], ref, strict=True):
-        np.testing.assert_array_equal(a, r.h)
+        np.testing.assert_allclose(a, r.h, rtol=0, atol=1e-6 * r.h.max())
+
+
+def test_the_carried_restriction_is_the_full_restriction_of_the_new_residual(resumed,
+                                                                            monkeypatch):
+    """Patched around the changed cells, level 1 holds bitwise what restricting the whole new
+    residual writes; the answers match the array warm start's to rounding, in as many cycles."""
+    from psf_gym.poisson import _local_restrict as lr
+    from psf_gym.poisson import _split_mixed as km
+
+    checked = []
+    real = lr.restrict_changed
+
+    def spy(x, m, bc, inv_s2, idx, count, radius, rc, span, rows):
+        done = real(x, m, bc, inv_s2, idx, count, radius, rc, span, rows)
+        full = np.zeros_like(rc)
+        km.residual_store_restrict(x, m, bc, inv_s2, np.empty((N, N, N)), full)
+        inner = (slice(1, -1),) * 3
+        np.testing.assert_array_equal(rc[inner], full[inner])
+        checked.append(done)
+        return done
+
+    monkeypatch.setattr(lr, "restrict_changed", spy)
+    s = 1.0 / N
+    masks = _masks(6)
+    ref = _chain(masks, s, LOOSE_TOL, as_result=False)
+    out = _chain(masks, s, LOOSE_TOL, as_result=True)
+    # Every warm step after the first one carried both over, each recomputing a part of
+    # level 1 only.
+    assert len(checked) == len(masks) - 2 and 0 < max(checked) < (N // 2) ** 3 // 2
+    for a, b in zip(out, ref, strict=True):
+        assert a.converged and a.iterations == b.iterations
+        assert a.residual == pytest.approx(b.residual, rel=1e-3)
+        np.testing.assert_allclose(a.h, b.h, rtol=0, atol=1e-6 * b.h.max())

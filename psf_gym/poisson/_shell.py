@@ -305,6 +305,11 @@ class Shell:
         self.lin = np.empty(cap, dtype=np.int64)
         self.kn = np.empty((cap, 2), dtype=np.int64)
 
+    @staticmethod
+    def radius(loose: bool = False) -> int:
+        """City-block radius [cells] of the shell :meth:`relax` relaxes."""
+        return LOOSE_RADIUS if loose else RADIUS
+
     def relax(self, x: np.ndarray, m: np.ndarray, bc: float, s2: float, idx: np.ndarray,
               count: int, loose: bool = False) -> bool:
         """Relax the shell around ``idx[:count]`` in the split iterate ``x``.
@@ -316,7 +321,7 @@ class Shell:
         Returns:
             False when the shell is too large for :data:`MAX_WORK` (nothing changed).
         """
-        radius, passes = (LOOSE_RADIUS, LOOSE_PASSES) if loose else (RADIUS, PASSES)
+        radius, passes = self.radius(loose), LOOSE_PASSES if loose else PASSES
         cap = min(_cells_cap(self._size, passes), len(self.lin))  # (PASSES set after init)
         red, free = shell_lists(idx, count, radius, *self.shape, m, self.mark, self.span,
                                 self.rows, self.lin, self.kn, cap)

@@ -14,6 +14,7 @@ free set costs one pass over the fine mask plus 1/8 of that per level.
 
 from __future__ import annotations
 
+import math
 import threading
 import weakref
 from typing import TYPE_CHECKING
@@ -198,7 +199,8 @@ class Hierarchy:
         self._patched: np.ndarray | None = None  # the mask the last patch brought _last to
         self.shell = None  # warm-start shell buffers (multigrid, ._shell), made on first use
         # The h whose float32 image is split_twin(0).x (a loose warm solve's answer, .mixed).
-        self._resume: weakref.ref | None = None
+        self._resume: tuple | None = None
+        self.changed_restriction = None  # level-1 scratch of ._local_restrict, on first use
 
     def split_fine(self) -> SplitFine:
         """The split-layout twin of level 0 with the mask of the last :meth:`build`."""
@@ -309,17 +311,22 @@ class Hierarchy:
         self._patched = None
         self._resume = None
 
-    def keep_iterate(self, h: np.ndarray) -> None:
+    def keep_iterate(self, h: np.ndarray, restricted: bool, residual: float) -> None:
         """Record that ``h`` is exactly the float64 image of ``split_twin(0).x``, whose mask
-        is the last :meth:`build`'s."""
-        self._resume = weakref.ref(h)
+        is the last :meth:`build`'s, with relative ``residual``; ``restricted``: and
+        ``levels[1].b`` holds the unfolded restriction of its float64 residual
+        (``_split_mixed.residual_store_restrict``)."""
+        self._resume = (weakref.ref(h), bool(restricted), float(residual))
 
-    def take_iterate(self, initial: np.ndarray | None) -> bool:
-        """Whether ``split_twin(0).x`` still holds the iterate recorded for ``initial`` by
-        :meth:`keep_iterate` (identity). Forgets the record either way: every solve that
-        calls this may overwrite the iterate."""
-        ref, self._resume = self._resume, None
-        return initial is not None and ref is not None and ref() is initial
+    def take_iterate(self, initial: np.ndarray | None) -> tuple[bool, bool, float]:
+        """(whether ``split_twin(0).x`` still holds the iterate recorded for ``initial`` by
+        :meth:`keep_iterate` (identity), whether its restriction is kept too, its relative
+        residual). Forgets the record either way: every solve that calls this may overwrite
+        them."""
+        rec, self._resume = self._resume, None
+        if initial is None or rec is None or rec[0]() is not initial:
+            return False, False, math.inf
+        return True, rec[1], rec[2]
 
 
 _CACHE = threading.local()

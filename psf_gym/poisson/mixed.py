@@ -34,6 +34,7 @@ import numpy as np
 from psf_gym.errors import SolverError
 from psf_gym.poisson import _split_mixed as km
 from psf_gym.poisson._fold import fold_level
+from psf_gym.poisson._local_restrict import ChangedRestriction
 from psf_gym.poisson._problem import Problem, worse_than_none
 from psf_gym.poisson._threads import refresh as refresh_threads
 from psf_gym.poisson.hierarchy import FOLD_WEIGHT, Hierarchy
@@ -56,6 +57,12 @@ STALL = 0.5
 LOOSE = True
 """Warm starts with ``tol >= SWITCH_REL`` run :func:`solve_loose` (False: :func:`refine` from
 the float64 ``initial``, the baseline)."""
+
+
+CARRY_RESTRICTION = True
+"""A loose warm solve that continues from the previous one's iterate also keeps its last
+restriction, patched around the changed cells (:mod:`._local_restrict`; False: restrict the
+whole start residual, the baseline)."""
 
 
 def loose_warm(tol: float) -> bool:
@@ -106,7 +113,8 @@ def solve_cold(prob: Problem, hier: Hierarchy, omega: float, max_iter: int):
     return refine(prob, hier, base.x, omega, it, max_iter)
 
 
-def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter: int):
+def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter: int,
+                carried: tuple | None = None):
     """Warm solve to a loose ``tol`` (>= :data:`SWITCH_REL`) on a float32 base iterate.
 
     The caller has loaded ``initial`` into ``hier.split_twin(0)`` (float32) and relaxed it
@@ -119,7 +127,18 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
     >= 10x above float32's floor (~1e-4); should the cycles stall above it, :func:`refine`
     goes on from the float32 iterate. The answer is the float32 iterate's exact float64 image,
     which :meth:`~.hierarchy.Hierarchy.keep_iterate` records: the next warm solve from it
-    (``initial`` = this solve's :class:`~.result.PoissonResult`) then skips the load.
+    (``initial`` = this solve's :class:`~.result.PoissonResult`) then skips the load, and
+    after a cycle, whose last restriction stays in level 1, the first restriction too.
+
+    Args:
+        carried: ``(idx, count, radius, residual)`` when the iterate was carried over
+            from the previous loose solve together with its restricted residual
+            (``hier.take_iterate``): the changed cells (padded natural indices), the
+            city-block radius around them where the residual can have changed, and the
+            previous answer's relative residual. Level 1 is then patched there
+            (:mod:`._local_restrict`) instead of restricting the whole residual, and one
+            cycle runs without testing the start (the final pass is the exact test) unless
+            no cell changed (the start is then the previous answer, of known residual).
 
     Returns:
         (h (nx, ny, nz) float64, relative residual of h, cycles, converged).
@@ -130,13 +149,26 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
     coarse = hier.levels[1]
     levels = [base, *hier.levels[1:]]
     bc, inv_s2 = prob.fconst, 1.0 / base.s2
-    r2 = base.restrict_residual(base.dummy, bc, True, coarse)
-    rel, prev = math.sqrt(r2) / prob.fnorm, math.inf
-    if worse_than_none(rel):
-        return restart_cold(prob, hier, omega, it, max_iter)
+    if carried is None:
+        r2 = base.restrict_residual(base.dummy, bc, True, coarse)
+        rel = math.sqrt(r2) / prob.fnorm
+        if worse_than_none(rel):
+            return restart_cold(prob, hier, omega, it, max_iter)
+        go = rel > prob.tol
+    else:
+        if hier.changed_restriction is None:
+            hier.changed_restriction = ChangedRestriction(coarse.shape)
+        idx, count, radius, kept_rel = carried
+        hier.changed_restriction.update(base.x, base.m, bc, inv_s2, idx, count, radius,
+                                        coarse.b)
+        fold_level(coarse, FOLD_WEIGHT)
+        # Nothing changed: the start is the kept answer, whose residual is known exactly.
+        rel = kept_rel if count == 0 else math.inf
+        go = rel > prob.tol
+    prev = math.inf
     h = np.empty(prob.shape)
     stored = False
-    while rel > prob.tol and it < max_iter and rel < STALL * prev:
+    while go and it < max_iter:
         refresh_threads()
         if stored:  # (folded only when a next cycle needs it: usually none does)
             fold_level(coarse, FOLD_WEIGHT)
@@ -146,14 +178,16 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
         # The answer, its exact test and the next cycle's right-hand side in one pass.
         r2 = km.residual_store_restrict(base.x, base.m, bc, inv_s2, h, coarse.b)
         prev, rel, it, stored = rel, math.sqrt(r2) / prob.fnorm, it + 1, True
+        go = rel > prob.tol and rel < STALL * prev
+    if not stored:  # no cycle ran: ``rel`` is an estimate of the start's (or none)
+        rel = math.sqrt(km.residual_store(base.x, base.m, bc, inv_s2, h)) / prob.fnorm
     if not math.isfinite(rel):
         raise _diverged(omega)
-    if not stored:  # no cycle ran: ``rel`` is the float32-arithmetic estimate of the start
-        rel = math.sqrt(km.residual_store(base.x, base.m, bc, inv_s2, h)) / prob.fnorm
     if rel <= prob.tol or it >= max_iter:
         # h is base.x in float64: a next warm solve from this answer (passed as its
-        # PoissonResult) may start from base.x itself (multigrid.solve_multigrid).
-        hier.keep_iterate(h)
+        # PoissonResult) may start from base.x itself (multigrid.solve_multigrid), and after
+        # a cycle level 1 holds the unfolded restriction of its residual.
+        hier.keep_iterate(h, restricted=stored, residual=rel)
         return h, rel, it, rel <= prob.tol
     return refine(prob, hier, base.x, omega, it, max_iter)
 

@@ -27,14 +27,10 @@ import math
 import numpy as np
 
 from psf_gym.errors import SolverError
-from psf_gym.poisson import hierarchy as hierarchy_mod
 from psf_gym.poisson import mixed
-from psf_gym.poisson._composite import diff_mask_par
-from psf_gym.poisson._problem import Problem, bad_initial_error, worse_than_none
-from psf_gym.poisson._shell import Shell
-from psf_gym.poisson._split_io import gather_changed, load_counting, resume_changed
+from psf_gym.poisson._problem import Problem, worse_than_none
 from psf_gym.poisson._threads import refresh as refresh_threads
-from psf_gym.poisson._warm import find_changed
+from psf_gym.poisson._warm_start import load_warm_start, patch_mask, windowed_or_composite_enabled
 from psf_gym.poisson.hierarchy import Hierarchy, Level, get_hierarchy
 from psf_gym.poisson.sor import box_optimal_omega, check_omega
 from psf_gym.poisson.split_level import SplitFine
@@ -144,54 +140,6 @@ def _full_multigrid(levels: list, b0, bc: float, const: bool, omega: float) -> f
     return fine.correct_smooth_restrict(levels[1], b0, bc, const, omega, NU_FINE, assign=assign)
 
 
-def _relax_changed(prob: Problem, nat: Level, fine, b0, bc: float, const: bool,
-                   counts: np.ndarray | None = None, hier: Hierarchy | None = None,
-                   loose: bool = False, listed: tuple | None = None) -> None:
-    # Only worth it for a few changed cells: a generic initial (say zeros) changes them all.
-    # ``counts``: per-plane change counts from the split load (then no serial full scan);
-    # ``listed``: (padded idx, count) of a carried-over iterate (then no scan at all).
-    cap = max(64, int(np.prod(prob.shape)) // 50)
-    if listed is not None:
-        idx, count = listed
-    elif counts is None:
-        idx = np.empty((cap, 3), dtype=np.int64)
-        count = int(find_changed(prob.initial, nat.m, idx))
-    else:
-        idx = np.empty((cap, 3), dtype=np.int64)
-        count = int(counts.sum())
-        if 0 < count <= cap:
-            gather_changed(prob.initial, fine.m, counts, idx)
-    if not 0 < count <= cap:
-        return
-    if SHELL and const and hier is not None and isinstance(fine, SplitFine):
-        # Over-relax a shell around the change first (:mod:`._shell`): the first cycle then
-        # removes much more of the warm start's residual.
-        if hier.shell is None:
-            hier.shell = Shell(prob.shape)
-        if hier.shell.relax(fine.x, fine.m, bc, fine.s2, idx, count, loose):
-            return
-    fine.relax_around(b0, bc, const, idx, count)
-
-
-def _patch_mask(prob: Problem, hier: Hierarchy):
-    # A warm start after a local change: patch the cached hierarchy around the changed cells
-    # (:mod:`._patch`) instead of rebuilding its coarse levels; a large change rebuilds.
-    # Returns (idx, count) of the changed cells (unpadded) when they were listed, else None.
-    prev = hier.last_free
-    if (prev is None or not hier.levels or hier.levels[0].spacing != prob.spacing
-            or not hierarchy_mod.PATCH):
-        return None
-    # (The cap keeps large changes off the serial patch kernels: on the 100^3 benchmark one
-    # obstacle moved 1 cm changes 389 cells, all ten 5056.)
-    idx = np.empty((int(PATCH_MAX_CHANGED * prob.free.size) + 16, 3), dtype=np.int64)
-    count = int(diff_mask_par(prob.free, prev, idx))
-    if count > len(idx):
-        return None
-    if count:
-        hier.patch(prob.free, idx, count)
-    return idx, count
-
-
 def solve_multigrid(
     prob: Problem, omega: float | None = None, hier: Hierarchy | None = None,
     local: bool = True,
@@ -218,7 +166,13 @@ def solve_multigrid(
     if hier is None:
         hier = get_hierarchy(prob.shape)
     loaded, iterations = False, 0
+    # Every solve forgets the kept float32 iterate (it may overwrite it); a carried-over one
+    # must not have met the windowed or composite attempts, which patch the hierarchy and
+    # write level 1 themselves.
+    resume, restricted, kept_rel = hier.take_iterate(prob.initial if prob.resume else None)
     if local and prob.initial is not None:
+        if windowed_or_composite_enabled():
+            resume = False
         from psf_gym.poisson import local as windowed
         from psf_gym.poisson.composite import try_composite
 
@@ -236,9 +190,7 @@ def solve_multigrid(
                 # Global cycles continue from the assembled iterate (exact residual above tol).
                 prob = prob._replace(initial=comp.h)
                 iterations = min(comp.iterations, max_iter)
-    # (Read before anything can overwrite the float32 iterate it refers to.)
-    resume = prob.resume and hier.take_iterate(prob.initial)
-    changed = _patch_mask(prob, hier) if prob.initial is not None else None
+    changed = patch_mask(prob, hier) if prob.initial is not None else None
     hier.build(prob.free, prob.spacing)
     nat = hier.levels[0]
     fine: SplitFine | Level = hier.split_fine() if SPLIT_FINE else nat
@@ -254,32 +206,11 @@ def solve_multigrid(
     # A loose warm tolerance runs on a float32 copy of ``initial`` (see mixed.solve_loose).
     loose = (use_mixed and prob.initial is not None and not loaded
              and mixed.loose_warm(prob.tol))
+    carried = None
     if prob.initial is not None:
         target = hier.split_twin(0) if loose else fine
-        if loaded:
-            if fine is not nat:
-                # The windowed update left its iterate in the natural-layout level 0.
-                fine.load(fine.x, nat.x[1:-1, 1:-1, 1:-1])
-            counts, bad = None, 0  # try_local checked ``initial`` already
-        elif loose and resume and changed is not None:
-            # ``initial`` is the previous loose solve's answer and its float32 iterate is still
-            # in ``target.x``: carry it over to the new mask instead of loading it.
-            counts, bad = None, 0
-            idx, count = changed
-            pidx = np.empty((max(count, 1), 3), dtype=np.int64)
-            resume_changed(target.x, target.m, idx, count, pidx)
-            changed = (pidx, count)
-        elif fine is not nat:
-            counts = np.empty(prob.shape[0], dtype=np.int64)
-            bad = int(load_counting(target.x, prob.initial, target.m, counts))
-        else:
-            counts, bad = None, fine.load(fine.x, prob.initial)
-        if bad:
-            raise bad_initial_error(bad)
-        # Also after a failed windowed update: ``initial`` may come from another mask than the
-        # cached one, and its zero pattern shows where.
-        _relax_changed(prob, nat, target, b0, bc, const, counts, hier, loose,
-                       changed if resume else None)
+        carried = load_warm_start(prob, hier, nat, fine, target, b0, bc, const, loose, loaded,
+                                  resume and loose, changed, restricted, kept_rel)
     if prob.fnorm == 0.0:
         # f = 0 on the free set: the unique solution is h = 0.
         return np.zeros(prob.shape), 0.0, 0, True
@@ -287,7 +218,7 @@ def solve_multigrid(
         if prob.initial is None:
             return mixed.solve_cold(prob, hier, omega, max_iter)
         if loose:
-            return mixed.solve_loose(prob, hier, omega, iterations, max_iter)
+            return mixed.solve_loose(prob, hier, omega, iterations, max_iter, carried)
         if mixed.WARM:
             return mixed.refine(prob, hier, fine.x, omega, iterations, max_iter, warm=True)
     r2 = None

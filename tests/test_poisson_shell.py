@@ -80,6 +80,25 @@ def test_row_lists_are_the_dilation_and_its_flat_cells(seed, radius):
         assert not sh.mark.any() and not sh.span.any()
 
 
+def test_both_listers_relax_the_same_shell(monkeypatch):
+    rng = np.random.default_rng(5)
+    shape = (24, 22, 21)
+    free = rng.random(shape) < 0.85
+    m = np.zeros(sp.split_shape(shape), dtype=np.uint8)
+    sio.load_mask(m, free)
+    x0 = rng.random(m.shape).astype(np.float32) * m
+    idx = np.argwhere(rng.random(shape) < 0.004).astype(np.int64) + 1
+    monkeypatch.setattr(_shell, "MAX_WORK", 10.0)  # (a small grid: let the shell fit)
+    out = []
+    for work in (1e9, 0.0):  # row lists, then breadth first
+        monkeypatch.setattr(_shell, "ROW_LISTS_WORK", work)
+        x = x0.copy()
+        assert _shell.Shell(shape).relax(x, m, -1.0, 1e-3, idx, len(idx), loose=True)
+        out.append(x)
+    np.testing.assert_array_equal(out[0], out[1])
+    assert not np.array_equal(out[0], x0)
+
+
 def test_serial_passes_are_bitwise_the_parallel_ones():
     rng = np.random.default_rng(2)
     shape = (20, 18, 17)
@@ -157,8 +176,10 @@ def test_loose_warm_update_uses_the_smaller_shell(monkeypatch):
     free0, free1 = _scene(n, 0.0), _scene(n, 0.5 / n)
     ref = poisson.solve(free0, 1.0 / n, tol=1e-8)
     radii = []
-    real = _shell.shell_lists
-    monkeypatch.setattr(_shell, "shell_lists", lambda *a: radii.append(a[2]) or real(*a))
+    # (Whichever lister the change's size picks: row lists or breadth first.)
+    rows, bfs = _shell.shell_lists, _shell.dilate
+    monkeypatch.setattr(_shell, "shell_lists", lambda *a: radii.append(a[2]) or rows(*a))
+    monkeypatch.setattr(_shell, "dilate", lambda *a: radii.append(a[3]) or bfs(*a))
     for tol, loose, radius in ((3e-3, True, _shell.LOOSE_RADIUS), (1e-4, True, _shell.RADIUS),
                                (3e-3, False, _shell.RADIUS)):
         monkeypatch.setattr(mixed, "LOOSE", loose)

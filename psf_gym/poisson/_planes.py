@@ -8,7 +8,9 @@ A coarse level's extrapolation and fold lists cost several scans of the level to
 pay off from the second application on: a warm update that runs one cycle applies those of
 level 1 once, where building them cost ~3x the dense kernel (100³ moving scene: 0.86 + 0.30
 ms to build against 0.28 + 0.14 ms dense). :class:`Deferred` stands in for them after a build
-and lets the first application run the dense reference kernel (bitwise the same result).
+and lets the first application run the dense reference kernel (bitwise the same result);
+solves that will apply them several times build them up front
+(``Hierarchy.build_lists``).
 """
 
 from __future__ import annotations

@@ -12,8 +12,8 @@ scene with one obstacle moved 1 cm (389 changed cells) the residual after one cy
 three); with all ten moved (5056 cells) the shell is too large and nothing changes.
 
 The shell (the city-block ball around the changed cells, through blocked cells too) is
-listed row by row (:func:`shell_lists`: k-intervals marked in a reusable array; the
-breadth-first :func:`dilate` with :func:`flat_cells` is its reference); the passes cost
+listed row by row (:func:`shell_lists`: k-intervals marked in a reusable array), or, for
+many changed cells, breadth first (:func:`dilate` and :func:`flat_cells`); the passes cost
 ``PASSES`` x the shell's free cells, so a large change (many obstacles moved, where the
 shell grows to a good part of the grid and a cycle is saved less often) skips them: above
 :data:`MAX_WORK` cell updates per grid cell the solver keeps the plain 3x3x3 Gauss-Seidel
@@ -43,6 +43,9 @@ OMEGA = 1.3
 1.1e-4 after two cycles; radius 10, 6 passes, ω 1.0 1.3e-4)."""
 MAX_WORK = 0.5
 """Largest ``passes x shell cells`` per grid cell for which the passes run."""
+ROW_LISTS_WORK = 4
+"""The shell is listed row by row (:func:`shell_lists`) while the changed cells' balls hold at
+most this many times the cell cap together, else breadth first (:func:`dilate`)."""
 PARALLEL_MIN_FREE = 65536
 """Shells with at least this many free cells relax on all threads (:func:`sor_passes`)."""
 LOOSE_RADIUS = 6
@@ -58,7 +61,7 @@ process, 2 threads, 228 solves each: 16.6 ms (radius 8) against 15.3 ms (radius 
 @njit(cache=True, fastmath=False)
 def dilate(idx, count, mark, radius, out):
     """Cells within city-block distance ``radius`` of ``idx[:count]``, breadth first (with
-    :func:`flat_cells`, the reference of :func:`shell_lists`).
+    :func:`flat_cells`, the lists of :func:`shell_lists` for a large change).
 
     Args:
         idx: (cap, 3) int64 padded natural indices of the changed cells.
@@ -251,6 +254,8 @@ def shell_lists(idx, count, radius, n0, n1, n2, m, mark, span, rows, lin, kn, ca
                 for k in range(lo, hi + 1):
                     total += 1 - row[k]  # (cells newly marked)
                     row[k] = 1
+        if total > cap:
+            break  # too large: stop marking (a large change would mark most of the grid)
     listed = 0
     red = 0
     if total <= cap:
@@ -304,6 +309,7 @@ class Shell:
         cap = _cells_cap(self._size, min(PASSES, LOOSE_PASSES))
         self.lin = np.empty(cap, dtype=np.int64)
         self.kn = np.empty((cap, 2), dtype=np.int64)
+        self._cells: np.ndarray | None = None  # the breadth-first list, made on first use
 
     @staticmethod
     def radius(loose: bool = False) -> int:
@@ -323,8 +329,19 @@ class Shell:
         """
         radius, passes = self.radius(loose), LOOSE_PASSES if loose else PASSES
         cap = min(_cells_cap(self._size, passes), len(self.lin))  # (PASSES set after init)
-        red, free = shell_lists(idx, count, radius, *self.shape, m, self.mark, self.span,
-                                self.rows, self.lin, self.kn, cap)
+        ball = (4 * radius**3 + 6 * radius**2 + 8 * radius + 3) // 3  # city-block ball
+        if count * ball <= ROW_LISTS_WORK * cap:
+            red, free = shell_lists(idx, count, radius, *self.shape, m, self.mark, self.span,
+                                    self.rows, self.lin, self.kn, cap)
+        else:
+            # Many overlapping balls: the row marks would redo most cells many times before
+            # the cap stops them; the breadth-first search visits each cell once and stops at
+            # the cap (100³ benchmark, all ten obstacles moved: 5056 changed cells).
+            if self._cells is None:
+                self._cells = np.empty((len(self.lin), 3), dtype=np.int64)
+            n = int(dilate(idx, count, self.mark, radius, self._cells[:cap]))
+            unmark(self.mark, self._cells, n if n >= 0 else cap)
+            red, free = flat_cells(self._cells, n, m, self.lin, self.kn) if n >= 0 else (-1, 0)
         if red < 0:
             return False
         si, sj = x.shape[2] * x.shape[3], x.shape[3]

@@ -274,6 +274,15 @@ class Hierarchy:
             self.levels.append(coarse)
         self._coarse_ok = True
 
+    def build_lists(self) -> None:
+        """Build the deferred lists of every level now (:func:`set_lists`): a solve that will
+        apply them several times (cold, tight warm) skips their dense first application."""
+        for parent, coarse in zip(self.levels[:-1], self.levels[1:], strict=True):
+            if isinstance(coarse.ext, Deferred):
+                coarse.ext = ex.build(coarse.m, coarse.th)
+            if isinstance(coarse.fold, Deferred):
+                coarse.fold = build_fold(parent.m, coarse.m)
+
     @property
     def last_free(self) -> np.ndarray | None:
         """The fine free mask (n0, n1, n2) bool of the last build/patch (None: none yet)."""

@@ -206,6 +206,8 @@ def solve_multigrid(
     # A loose warm tolerance runs on a float32 copy of ``initial`` (see mixed.solve_loose).
     loose = (use_mixed and prob.initial is not None and not loaded
              and mixed.loose_warm(prob.tol))
+    if not loose:
+        hier.build_lists()  # (only the loose update applies each of them once)
     carried = None
     if prob.initial is not None:
         target = hier.split_twin(0) if loose else fine

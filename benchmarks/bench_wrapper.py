@@ -5,7 +5,9 @@ same adversarial nominal actions), and their ratio. Dynamic scene: the whole per
 pipeline (occupancy + buffer + warm Poisson update + interior grading and ∂h/∂t + QP)
 broken down by stage, at the 100³ grid with ε = 0.1 for several warm tolerances (same run,
 ratio against 1e-4, the wrapper's default before session 6; with the largest error of the
-warm h against a tight solve of the same free set, relative to max h), with session 7's warm
+warm h against a tight solve of the same free set, relative to max h), with the loose update
+restricting its whole start residual instead of carrying the last restriction over
+(``mixed.CARRY_RESTRICTION = False``, session 8's), with session 7's warm
 start (a float64 base with float32 corrections instead of the float32 loose update of
 ``psf_gym.poisson.mixed.solve_loose``: ``mixed.LOOSE = False``), with session 6's (the
 windowed update of ``psf_gym.poisson.local`` switched on, the shell relaxation at radius 6,
@@ -83,30 +85,35 @@ def static_throughput(steps: int, repeats: int) -> dict:
 
 @contextmanager
 def _warm_start(variant: tuple | None):
-    """Temporarily switch to an earlier warm start ``(windows, shell, loose)``: the windowed
-    update on/off, the shell relaxation's (radius, passes, ω) or None for no shell, and the
-    float32 loose warm update (``mixed.LOOSE``) on/off; ``variant`` None keeps the solver's
-    defaults."""
+    """Temporarily switch to an earlier warm start ``(windows, shell, loose, carry)``: the
+    windowed update on/off, the shell relaxation's (radius, passes, ω) or None for no shell,
+    the float32 loose warm update (``mixed.LOOSE``) on/off, and the carried-over restriction
+    of the loose update (``mixed.CARRY_RESTRICTION``) on/off; ``variant`` None keeps the
+    solver's defaults."""
     if variant is None:
         yield
         return
-    windows, shell, loose = variant
+    windows, shell, loose, carry = variant
     saved = (local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA,
-             mixed.LOOSE)
+             mixed.LOOSE, mixed.CARRY_RESTRICTION)
     local.ENABLED, multigrid.SHELL, mixed.LOOSE = windows, shell is not None, loose
+    mixed.CARRY_RESTRICTION = carry
     if shell is not None:
         _shell.RADIUS, _shell.PASSES, _shell.OMEGA = shell
     try:
         yield
     finally:
         (local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA,
-         mixed.LOOSE) = saved
+         mixed.LOOSE, mixed.CARRY_RESTRICTION) = saved
 
 
-BASELINES = {"session7": (False, (8, 6, 1.3), False), "session6": (True, (6, 10, 1.4), False),
-             "noshell": (True, None, False)}
-"""Earlier warm starts timed in the same run: session 7's default (the float64 base with a
-float32 correction), session 6's, session 5's (no shell)."""
+BASELINES = {"nocarry": (False, (8, 6, 1.3), True, False),
+             "session7": (False, (8, 6, 1.3), False, False),
+             "session6": (True, (6, 10, 1.4), False, False),
+             "noshell": (True, None, False, False)}
+"""Earlier warm starts timed in the same run: the loose update restricting its whole start
+residual (session 8's, on this session's field and shell code), session 7's default (the
+float64 base with a float32 correction), session 6's, session 5's (no shell)."""
 
 
 def _dynamic_rows(resolution: float, eps: float, steps: int, warm_tol: float,

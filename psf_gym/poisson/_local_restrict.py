@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from psf_gym.poisson._planes import touch_row
+
 
 @njit(inline="always", fastmath=False)
 def _pair_rows(x, m, bc, inv_s2, i, j, lo, hi, pair):
@@ -54,14 +56,7 @@ def _mark_rows(idx, count, radius, nf0, nf1, nc0, nc1, nc2, span, rows):
             rem = crad - abs(ci - i0)
             for cj in range(max(1, j0 - rem), min(nc1, j0 + rem) + 1):
                 r = rem - abs(cj - j0)
-                lo, hi = max(1, k0 - r), min(nc2, k0 + r)
-                if span[1, ci, cj] == 0:
-                    rows[nrows, 0], rows[nrows, 1] = ci, cj
-                    nrows += 1
-                    span[0, ci, cj], span[1, ci, cj] = lo, hi
-                else:
-                    span[0, ci, cj] = min(span[0, ci, cj], lo)
-                    span[1, ci, cj] = max(span[1, ci, cj], hi)
+                nrows = touch_row(span, rows, nrows, ci, cj, max(1, k0 - r), min(nc2, k0 + r))
     return nrows
 
 

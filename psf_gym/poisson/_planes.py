@@ -49,3 +49,17 @@ def plane_offsets(counts):
     for i in range(counts.shape[0]):
         offsets[i + 1] = offsets[i] + counts[i]
     return offsets
+
+
+@njit(inline="always")
+def touch_row(span, rows, nrows, i, j, lo, hi):
+    """Widen row (i, j)'s k-span in ``span`` (2, ., .) to cover ``[lo, hi]`` (k >= 1), listing
+    the row in ``rows[nrows]`` on its first touch (a span of 0 ends an untouched row's);
+    returns the number of rows listed."""
+    if span[1, i, j] == 0:
+        rows[nrows, 0], rows[nrows, 1] = i, j
+        span[0, i, j], span[1, i, j] = lo, hi
+        return nrows + 1
+    span[0, i, j] = min(span[0, i, j], lo)
+    span[1, i, j] = max(span[1, i, j], hi)
+    return nrows

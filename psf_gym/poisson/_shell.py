@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from psf_gym.poisson._planes import touch_row
 from psf_gym.poisson._split_io import _pos
 
 RADIUS = 8
@@ -138,7 +139,6 @@ def flat_cells(cells, n, m, lin, kn):
     Returns:
         (number of red cells, number of free cells).
     """
-    d1, d2, d3 = m.shape[1], m.shape[2], m.shape[3]
     count = 0
     for color in range(2):
         if color == 1:
@@ -147,16 +147,24 @@ def flat_cells(cells, n, m, lin, kn):
             i, j, kp = cells[c, 0], cells[c, 1], cells[c, 2]
             if (i + j + kp) & 1 != color:
                 continue
-            par, q = _pos(kp)
-            if not m[par, i, j, q]:
-                continue
-            pl, ql = _pos(kp - 1)
-            pr, qr = _pos(kp + 1)
-            lin[count] = ((par * d1 + i) * d2 + j) * d3 + q
-            kn[count, 0] = ((pl * d1 + i) * d2 + j) * d3 + ql
-            kn[count, 1] = ((pr * d1 + i) * d2 + j) * d3 + qr
-            count += 1
+            count = _list_cell(m, i, j, kp, lin, kn, count)
     return red, count
+
+
+@njit(inline="always")
+def _list_cell(m, i, j, kp, lin, kn, listed):
+    # Append padded natural cell (i, j, kp) to the lists if it is free: its flat split index
+    # and those of its two k neighbours (the other half). Returns the new list length.
+    par, q = _pos(kp)
+    if not m[par, i, j, q]:
+        return listed
+    d1, d2, d3 = m.shape[1], m.shape[2], m.shape[3]
+    pl, ql = _pos(kp - 1)
+    pr, qr = _pos(kp + 1)
+    lin[listed] = ((par * d1 + i) * d2 + j) * d3 + q
+    kn[listed, 0] = ((pl * d1 + i) * d2 + j) * d3 + ql
+    kn[listed, 1] = ((pr * d1 + i) * d2 + j) * d3 + qr
+    return listed + 1
 
 
 @njit(inline="always")
@@ -233,7 +241,6 @@ def shell_lists(idx, count, radius, n0, n1, n2, m, mark, span, rows, lin, kn, ca
         (number of red cells, number of free cells), or (-1, -1) when the shell has more than
         ``cap`` cells (nothing listed).
     """
-    d1, d2, d3 = m.shape[1], m.shape[2], m.shape[3]
     nrows = 0
     total = 0
     for c in range(count):
@@ -243,13 +250,7 @@ def shell_lists(idx, count, radius, n0, n1, n2, m, mark, span, rows, lin, kn, ca
             for j in range(max(1, j0 - rem), min(n1, j0 + rem) + 1):
                 r = rem - abs(j - j0)
                 lo, hi = max(1, k0 - r), min(n2, k0 + r)
-                if span[1, i, j] == 0:  # first touch (a marked span ends at k >= 1)
-                    rows[nrows, 0], rows[nrows, 1] = i, j
-                    nrows += 1
-                    span[0, i, j], span[1, i, j] = lo, hi
-                else:
-                    span[0, i, j] = min(span[0, i, j], lo)
-                    span[1, i, j] = max(span[1, i, j], hi)
+                nrows = touch_row(span, rows, nrows, i, j, lo, hi)
                 row = mark[i, j]
                 for k in range(lo, hi + 1):
                     total += 1 - row[k]  # (cells newly marked)
@@ -269,17 +270,8 @@ def shell_lists(idx, count, radius, n0, n1, n2, m, mark, span, rows, lin, kn, ca
                 k1 = span[0, i, j]
                 k1 += (color + i + j + k1) & 1
                 for kp in range(k1, span[1, i, j] + 1, 2):
-                    if row[kp] == 0:
-                        continue
-                    par, q = _pos(kp)
-                    if not m[par, i, j, q]:
-                        continue
-                    pl, ql = _pos(kp - 1)
-                    pr, qr = _pos(kp + 1)
-                    lin[listed] = ((par * d1 + i) * d2 + j) * d3 + q
-                    kn[listed, 0] = ((pl * d1 + i) * d2 + j) * d3 + ql
-                    kn[listed, 1] = ((pr * d1 + i) * d2 + j) * d3 + qr
-                    listed += 1
+                    if row[kp]:
+                        listed = _list_cell(m, i, j, kp, lin, kn, listed)
     for r in range(nrows):
         i, j = rows[r, 0], rows[r, 1]
         row = mark[i, j]

@@ -925,6 +925,7 @@ def test_compiled_line_search_equals_the_python_loop(monkeypatch):
                 towards = y[np.argmin(still.value(y))] - still.center()
                 field = ShellField(velocity=speed * towards / np.linalg.norm(towards))
                 f.filter(q, rng.uniform(-0.5, 0.5, ARM.nq) * ARM.v_max, field)
+                f.filter(q, np.zeros(ARM.nq), field)  # held still: one base, not two
     assert seen.count(True) >= 3 and False in seen  # certified and failed searches compared
 
 

@@ -94,7 +94,9 @@ def line_search(f, ctx, qp, v_nom):
         J = ctx.jacobians[worst[grp]].reshape(-1, n)
         d = J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(J.shape[0]), g[grp].reshape(-1))
         d /= max(float(np.linalg.norm(ctx.jacobians[worst[grp[0]]] @ d)), 1e-12)
-        for base in (v_nom, f._zeros):  # from the command first, then from rest
+        # From the command first, then from rest (once when the command is rest: a robot
+        # held still while obstacles come at it, where the second scan only repeated the first).
+        for base in (v_nom, f._zeros) if np.any(v_nom) else (v_nom,):
             # One compiled call per (d, base): the steps, their box test, lift and exact
             # check (up to 240 Python-level verify calls per search otherwise, ~10 ms).
             if f.cbf.scan(ctx, qp, rows.start, base, d, _STEPS, *f.builder.lift_target,

@@ -12,8 +12,8 @@ scene with one obstacle moved 1 cm (389 changed cells) the residual after one cy
 three); with all ten moved (5056 cells) the shell is too large and nothing changes.
 
 The shell (the city-block ball around the changed cells, through blocked cells too) is
-listed row by row (:func:`shell_lists`: k-intervals marked in a reusable array), or, for
-many changed cells, breadth first (:func:`dilate` and :func:`flat_cells`); the passes cost
+listed by :mod:`._shell_lists`: row by row, or, for many changed cells, breadth first; the
+passes cost
 ``PASSES`` x the shell's free cells, so a large change (many obstacles moved, where the
 shell grows to a good part of the grid and a cycle is saved less often) skips them: above
 :data:`MAX_WORK` cell updates per grid cell the solver keeps the plain 3x3x3 Gauss-Seidel
@@ -25,8 +25,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from psf_gym.poisson._planes import touch_row
-from psf_gym.poisson._split_io import _pos
+from psf_gym.poisson._shell_lists import dilate, flat_cells, shell_lists, unmark
 
 RADIUS = 8
 """Shell half-width around the changed cells [cells, city-block]. On the Poisson benchmark
@@ -57,114 +56,6 @@ seeds, each step warm-started from the previous one's answer), the largest resid
 one cycle: radius 8 with 6 passes 1.20e-3, radius 6 with 4 passes 1.73e-3, radius 5 with 4
 passes 2.39e-3, radius 4 with 4 passes 3.79e-3 (29 steps above 3e-3); per solve, same
 process, 2 threads, 228 solves each: 16.6 ms (radius 8) against 15.3 ms (radius 6, 4 passes)."""
-
-
-@njit(cache=True, fastmath=False)
-def dilate(idx, count, mark, radius, out):
-    """Cells within city-block distance ``radius`` of ``idx[:count]``, breadth first (with
-    :func:`flat_cells`, the lists of :func:`shell_lists` for a large change).
-
-    Args:
-        idx: (cap, 3) int64 padded natural indices of the changed cells.
-        count: Number of them.
-        mark: Padded uint8 array, 0 on entry; the listed cells are left marked 1 (clear them
-            with :func:`unmark`).
-        radius: Dilation [cells].
-        out: (cap_out, 3) int64 output.
-
-    Returns:
-        Number of cells listed, or -1 when they do not fit in ``out`` (the marks of those
-        listed are still set).
-    """
-    n0, n1, n2 = mark.shape[0] - 2, mark.shape[1] - 2, mark.shape[2] - 2
-    cap = out.shape[0]
-    n = 0
-    for c in range(count):
-        i, j, k = idx[c, 0], idx[c, 1], idx[c, 2]
-        if mark[i, j, k] == 0:
-            if n == cap:
-                return -1
-            mark[i, j, k] = 1
-            out[n, 0], out[n, 1], out[n, 2] = i, j, k
-            n += 1
-    start = 0
-    for _ in range(radius):
-        end = n
-        for c in range(start, end):
-            i, j, k = out[c, 0], out[c, 1], out[c, 2]
-            for d in range(6):
-                a, b, e = i, j, k
-                if d == 0:
-                    a -= 1
-                elif d == 1:
-                    a += 1
-                elif d == 2:
-                    b -= 1
-                elif d == 3:
-                    b += 1
-                elif d == 4:
-                    e -= 1
-                else:
-                    e += 1
-                if a < 1 or a > n0 or b < 1 or b > n1 or e < 1 or e > n2 or mark[a, b, e]:
-                    continue
-                if n == cap:
-                    return -1
-                mark[a, b, e] = 1
-                out[n, 0], out[n, 1], out[n, 2] = a, b, e
-                n += 1
-        start = end
-    return n
-
-
-@njit(cache=True, fastmath=False)
-def unmark(mark, cells, n):
-    """Reset the marks of ``cells[:n]`` to 0."""
-    for c in range(n):
-        mark[cells[c, 0], cells[c, 1], cells[c, 2]] = 0
-
-
-@njit(cache=True, fastmath=False)
-def flat_cells(cells, n, m, lin, kn):
-    """Flat split-layout indices of the free cells of ``cells[:n]``, red (even i + j + k)
-    first.
-
-    Args:
-        cells: (cap, 3) padded natural indices.
-        n: Number of cells.
-        m: Split uint8 mask (see ``_split``).
-        lin: (cap,) int64 output: each free cell's index into ``x.ravel()``.
-        kn: (cap, 2) int64 output: the indices of its two k neighbours (the other half).
-
-    Returns:
-        (number of red cells, number of free cells).
-    """
-    count = 0
-    for color in range(2):
-        if color == 1:
-            red = count
-        for c in range(n):
-            i, j, kp = cells[c, 0], cells[c, 1], cells[c, 2]
-            if (i + j + kp) & 1 != color:
-                continue
-            count = _list_cell(m, i, j, kp, lin, kn, count)
-    return red, count
-
-
-@njit(inline="always")
-def _list_cell(m, i, j, kp, lin, kn, listed):
-    # Append padded natural cell (i, j, kp) to the lists if it is free: its flat split index
-    # and those of its two k neighbours (the other half). Returns the new list length.
-    par, q = _pos(kp)
-    if not m[par, i, j, q]:
-        return listed
-    d1, d2, d3 = m.shape[1], m.shape[2], m.shape[3]
-    pl, ql = _pos(kp - 1)
-    pr, qr = _pos(kp + 1)
-    lin[listed] = ((par * d1 + i) * d2 + j) * d3 + q
-    kn[listed, 0] = ((pl * d1 + i) * d2 + j) * d3 + ql
-    kn[listed, 1] = ((pr * d1 + i) * d2 + j) * d3 + qr
-    return listed + 1
 
 
 @njit(inline="always")
@@ -212,76 +103,6 @@ def sor_passes_ser(x, lin, kn, red, count, si, sj, srhs, omega, passes):
     listed cells the two parallel regions per pass cost more than they save (100³ moving
     scene, 15.6k cells, 4 passes: 0.48 ms serial against 0.83 ms on 2 threads)."""
     _passes(x, lin, kn, red, count, si, sj, srhs, omega, passes, False)
-
-
-@njit(cache=True, fastmath=False)
-def shell_lists(idx, count, radius, n0, n1, n2, m, mark, span, rows, lin, kn, cap):
-    """The free cells within city-block distance ``radius`` of ``idx[:count]``, as the
-    split-layout lists of :func:`flat_cells` (red first), built row by row.
-
-    Each changed cell marks, in every row (i, j) within ``radius`` of it, the k-interval that
-    its city-block ball covers there; the rows are then scanned over the span they were
-    marked in. Same cells as :func:`dilate` (the ball clipped to the grid box: city-block
-    paths stay in the box) followed by :func:`flat_cells`, without the breadth-first queue
-    (100³ moving scene, ~200 changed cells, radius 6: 0.88 ms for those two).
-
-    Args:
-        idx: (cap, 3) int64 padded natural indices of the changed cells.
-        count: Number of them.
-        radius: Dilation [cells].
-        n0, n1, n2: Interior grid shape.
-        m: Split uint8 mask (see ``_split``).
-        mark: Padded natural uint8 array, 0 on entry and on return.
-        span: (2, n0 + 2, n1 + 2) int64, 0 on entry and on return: each row's marked k-span.
-        rows: (>= (n0 + 2) * (n1 + 2), 2) int64 scratch: the touched rows.
-        lin, kn: Outputs as in :func:`flat_cells` (at least ``cap`` entries).
-        cap: Most shell cells (free or not) to accept.
-
-    Returns:
-        (number of red cells, number of free cells), or (-1, -1) when the shell has more than
-        ``cap`` cells (nothing listed).
-    """
-    nrows = 0
-    total = 0
-    for c in range(count):
-        i0, j0, k0 = idx[c, 0], idx[c, 1], idx[c, 2]
-        for i in range(max(1, i0 - radius), min(n0, i0 + radius) + 1):
-            rem = radius - abs(i - i0)
-            for j in range(max(1, j0 - rem), min(n1, j0 + rem) + 1):
-                r = rem - abs(j - j0)
-                lo, hi = max(1, k0 - r), min(n2, k0 + r)
-                nrows = touch_row(span, rows, nrows, i, j, lo, hi)
-                row = mark[i, j]
-                for k in range(lo, hi + 1):
-                    total += 1 - row[k]  # (cells newly marked)
-                    row[k] = 1
-        if total > cap:
-            break  # too large: stop marking (a large change would mark most of the grid)
-    listed = 0
-    red = 0
-    if total <= cap:
-        for color in range(2):
-            if color == 1:
-                red = listed
-            for r in range(nrows):
-                i, j = rows[r, 0], rows[r, 1]
-                row = mark[i, j]
-                # this colour's cells of the row: padded k of parity color + i + j
-                k1 = span[0, i, j]
-                k1 += (color + i + j + k1) & 1
-                for kp in range(k1, span[1, i, j] + 1, 2):
-                    if row[kp]:
-                        listed = _list_cell(m, i, j, kp, lin, kn, listed)
-    for r in range(nrows):
-        i, j = rows[r, 0], rows[r, 1]
-        row = mark[i, j]
-        for k in range(span[0, i, j], span[1, i, j] + 1):
-            row[k] = 0
-        span[0, i, j] = 0
-        span[1, i, j] = 0
-    if total > cap:
-        return -1, -1
-    return red, listed
 
 
 def _cells_cap(size: int, passes: int) -> int:

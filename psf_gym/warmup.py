@@ -7,7 +7,8 @@ of a session stalls for it. ``python -m psf_gym.warmup`` does it up front, in tw
 that split the work between them:
 
 * ``poisson``: cold and warm multigrid solves (serial and parallel kernels, the global warm
-  update and the opt-in windowed one, constant and array forcing) and red-black SOR;
+  update and the opt-in windowed one, a loose warm chain from the previous results, constant
+  and array forcing) and red-black SOR;
 * ``envs``: a few filtered steps of every environment in both control modes (robot
   kinematics, surface sampling, rasterization and buffering, the field and its bounds, the
   interior grading, the fused filter front, true distances), with the Poisson solve replaced
@@ -52,6 +53,13 @@ def warm_poisson() -> None:
                 poisson.solve(moved, spacing, initial=ref.h, tol=tol)
             finally:
                 local.ENABLED = default_windows
+        # A loose warm chain from the results, as PSFPipeline runs it: the carried-over
+        # iterate and its patched restriction (psf_gym.poisson._local_restrict).
+        out = poisson.solve(free, spacing, initial=ref.h, tol=3e-3)
+        for k in range(2, 4):
+            step = free.copy()
+            step[n // 2, n // 2, 1:n // k] = False
+            out = poisson.solve(step, spacing, initial=out, tol=3e-3)
         poisson.solve(free, spacing, forcing=np.full(free.shape, -1.0))
         poisson.solve(free, spacing, method="sor", tol=1e-3)
 

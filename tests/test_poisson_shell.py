@@ -80,14 +80,20 @@ def test_row_lists_are_the_dilation_and_its_flat_cells(seed, radius):
         assert not sh.mark.any() and not sh.span.any()
 
 
-def test_both_listers_relax_the_same_shell(monkeypatch):
-    rng = np.random.default_rng(5)
-    shape = (24, 22, 21)
-    free = rng.random(shape) < 0.85
+def _split_problem(seed, shape, free_fraction, changed_fraction):
+    """A random split mask, a float32 iterate on it and padded changed-cell indices."""
+    rng = np.random.default_rng(seed)
+    free = rng.random(shape) < free_fraction
     m = np.zeros(sp.split_shape(shape), dtype=np.uint8)
     sio.load_mask(m, free)
-    x0 = rng.random(m.shape).astype(np.float32) * m
-    idx = np.argwhere(rng.random(shape) < 0.004).astype(np.int64) + 1
+    x = rng.random(m.shape).astype(np.float32) * m
+    idx = np.argwhere(rng.random(shape) < changed_fraction).astype(np.int64) + 1
+    return free, m, x, idx
+
+
+def test_both_listers_relax_the_same_shell(monkeypatch):
+    shape = (24, 22, 21)
+    _, m, x0, idx = _split_problem(5, shape, 0.85, 0.004)
     monkeypatch.setattr(_shell, "MAX_WORK", 10.0)  # (a small grid: let the shell fit)
     out = []
     for work in (1e9, 0.0):  # row lists, then breadth first
@@ -100,13 +106,8 @@ def test_both_listers_relax_the_same_shell(monkeypatch):
 
 
 def test_serial_passes_are_bitwise_the_parallel_ones():
-    rng = np.random.default_rng(2)
     shape = (20, 18, 17)
-    free = rng.random(shape) < 0.8
-    m = np.zeros(sp.split_shape(shape), dtype=np.uint8)
-    sio.load_mask(m, free)
-    x = rng.random(m.shape).astype(np.float32) * m
-    idx = np.argwhere(rng.random(shape) < 0.01).astype(np.int64) + 1
+    free, m, x, idx = _split_problem(2, shape, 0.8, 0.01)
     sh = _shell.Shell(shape)
     lin, kn = np.empty(free.size, np.int64), np.empty((free.size, 2), np.int64)
     red, count = _shell.shell_lists(idx, len(idx), 4, *shape, m, sh.mark, sh.span, sh.rows,

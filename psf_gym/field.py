@@ -124,11 +124,7 @@ class SafetyFunction:
                 array that cannot be handed over.
             InvalidInputError: If ``h_new`` has a non-finite value.
         """
-        tn = float(check_finite("t", t, shape=()))
-        if not tn > self._t:
-            raise InvalidParameterError(
-                f"update time must increase: got t={tn} s, current t={self._t} s"
-            )
+        tn = self._next_time(t)
         if h_new is self._h:
             self._rate = self._zero_rate()
             self._t = tn
@@ -171,11 +167,7 @@ class SafetyFunction:
             InvalidParameterError: If ``t`` does not increase.
             InvalidInputError: If ``produce`` reports non-finite samples.
         """
-        tn = float(check_finite("t", t, shape=()))
-        if not tn > self._t:
-            raise InvalidParameterError(
-                f"update time must increase: got t={tn} s, current t={self._t} s"
-            )
+        tn = self._next_time(t)
         h, rate = np.empty_like(self._h), np.empty_like(self._h)
         bad = int(produce(self._h, 1.0 / (tn - self._t), h, rate))
         if bad:
@@ -183,6 +175,14 @@ class SafetyFunction:
         h.setflags(write=False)
         rate.setflags(write=False)
         self._h, self._rate, self._t, self._bounds = h, rate, tn, {}
+
+    def _next_time(self, t) -> float:
+        tn = float(check_finite("t", t, shape=()))
+        if not tn > self._t:
+            raise InvalidParameterError(
+                f"update time must increase: got t={tn} s, current t={self._t} s"
+            )
+        return tn
 
     def _zero_rate(self) -> np.ndarray:
         if self._zeros is None:

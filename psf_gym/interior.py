@@ -209,6 +209,11 @@ def _layers_fill_rate(label, h, prev, layers, slope, inv_dt, out, rate):
     return bads.sum()
 
 
+def _check_layers(layers) -> None:
+    if int(layers) != layers or not 1 <= layers <= 100:
+        raise InvalidParameterError(f"layers must be an integer in [1, 100], got {layers}")
+
+
 def extend_interior(h: np.ndarray, free: np.ndarray, layers: int = INTERIOR_LAYERS,
                     out: np.ndarray | None = None) -> np.ndarray:
     """h on free cells, ``−min(k, layers)·g`` on the k-th occupied layer (see the module).
@@ -225,8 +230,7 @@ def extend_interior(h: np.ndarray, free: np.ndarray, layers: int = INTERIOR_LAYE
     Raises:
         InvalidParameterError: If ``layers`` is outside 1..100 or ``out`` does not fit.
     """
-    if int(layers) != layers or not 1 <= layers <= 100:
-        raise InvalidParameterError(f"layers must be an integer in [1, 100], got {layers}")
+    _check_layers(layers)
     h = np.ascontiguousarray(h, dtype=np.float64)
     free = np.ascontiguousarray(free, dtype=np.bool_)
     if free.shape != h.shape:
@@ -267,8 +271,7 @@ def extend_interior_rate(h: np.ndarray, free: np.ndarray, layers: int, prev: np.
     Returns:
         Number of non-finite values written to ``out``.
     """
-    if int(layers) != layers or not 1 <= layers <= 100:
-        raise InvalidParameterError(f"layers must be an integer in [1, 100], got {layers}")
+    _check_layers(layers)
     h = np.ascontiguousarray(h, dtype=np.float64)
     free = np.ascontiguousarray(free, dtype=np.bool_)
     for name, a in (("free", free), ("prev", prev), ("out", out), ("rate", rate)):

@@ -18,25 +18,15 @@ import numpy as np
 from numba import njit, prange
 
 from psf_gym.poisson._planes import touch_row
+from psf_gym.poisson._split_mixed import pair_residuals
 
 
 @njit(inline="always", fastmath=False)
 def _pair_rows(x, m, bc, inv_s2, i, j, lo, hi, pair):
-    # pair[q - lo] += re + ro of split row (i, j) for q in [lo, hi): the residuals of E[q] and
-    # O[q + 1] as _split_mixed._store_rows computes them (float64 arithmetic on the stored
-    # values, same order), a contiguous loop.
+    # pair[q - lo] += re + ro of split row (i, j) for q in [lo, hi): the residuals that
+    # residual_store_restrict sums, same formula and order, a contiguous loop.
     for q in range(lo, hi):
-        p = q + 1
-        ve = np.float64(x[0, i, j, q])
-        vo = np.float64(x[1, i, j, p])
-        lap_e = (np.float64(x[0, i - 1, j, q]) + np.float64(x[0, i + 1, j, q])
-                 + np.float64(x[0, i, j - 1, q]) + np.float64(x[0, i, j + 1, q])
-                 + np.float64(x[1, i, j, q]) + vo - 6.0 * ve) * inv_s2
-        lap_o = (np.float64(x[1, i - 1, j, p]) + np.float64(x[1, i + 1, j, p])
-                 + np.float64(x[1, i, j - 1, p]) + np.float64(x[1, i, j + 1, p]) + ve
-                 + np.float64(x[0, i, j, p]) - 6.0 * vo) * inv_s2
-        re = m[0, i, j, q] * (bc - lap_e)
-        ro = m[1, i, j, p] * (bc - lap_o)
+        re, ro, _, _ = pair_residuals(x, m, bc, inv_s2, i, j, q)
         pair[q - lo] += re + ro
 
 

@@ -177,22 +177,28 @@ def sum_residual_store(x, e, m, bc, inv_s2, h):
 
 
 @njit(inline="always", fastmath=False)
+def pair_residuals(x, m, bc, inv_s2, i, j, q):
+    """(re, ro, ve, vo): the float64 residuals of E[q] and O[q + 1] of split row (i, j) (the
+    k-children of coarse cell q) and their float64 values, from the stored values of ``x``."""
+    p = q + 1
+    ve = _f64(x[0, i, j, q])
+    vo = _f64(x[1, i, j, p])
+    lap_e = (_f64(x[0, i - 1, j, q]) + _f64(x[0, i + 1, j, q]) + _f64(x[0, i, j - 1, q])
+             + _f64(x[0, i, j + 1, q]) + _f64(x[1, i, j, q]) + vo
+             - 6.0 * ve) * inv_s2
+    lap_o = (_f64(x[1, i - 1, j, p]) + _f64(x[1, i + 1, j, p]) + _f64(x[1, i, j - 1, p])
+             + _f64(x[1, i, j + 1, p]) + ve + _f64(x[0, i, j, p])
+             - 6.0 * vo) * inv_s2
+    return m[0, i, j, q] * (bc - lap_e), m[1, i, j, p] * (bc - lap_o), ve, vo
+
+
+@njit(inline="always", fastmath=False)
 def _store_rows(x, m, bc, inv_s2, h, i, j, sq, pair=None):
     # ``_sum_rows`` with e = 0: the float64 residual of the float64 values of x (and, with
     # ``pair``, the residuals of the k-children pairs summed into it, as ``_defect_rows``).
     n2 = h.shape[2]
     for q in range(x.shape[3] - 1):
-        p = q + 1
-        ve = _f64(x[0, i, j, q])
-        vo = _f64(x[1, i, j, p])
-        lap_e = (_f64(x[0, i - 1, j, q]) + _f64(x[0, i + 1, j, q]) + _f64(x[0, i, j - 1, q])
-                 + _f64(x[0, i, j + 1, q]) + _f64(x[1, i, j, q]) + vo
-                 - 6.0 * ve) * inv_s2
-        lap_o = (_f64(x[1, i - 1, j, p]) + _f64(x[1, i + 1, j, p]) + _f64(x[1, i, j - 1, p])
-                 + _f64(x[1, i, j + 1, p]) + ve + _f64(x[0, i, j, p])
-                 - 6.0 * vo) * inv_s2
-        re = m[0, i, j, q] * (bc - lap_e)
-        ro = m[1, i, j, p] * (bc - lap_o)
+        re, ro, ve, vo = pair_residuals(x, m, bc, inv_s2, i, j, q)
         sq[q] += re * re + ro * ro
         if pair is not None:
             pair[q] += re + ro

@@ -71,6 +71,18 @@ def test_dense_cloud_covers_within_delta(tri, target):
     assert cKDTree(cloud).query(probe)[0].max() <= delta + 1e-12
 
 
+@pytest.mark.parametrize("y", [2.220446049250313e-16, 0.0])
+def test_near_degenerate_triangles_get_a_finite_bound(y):
+    # Hypothesis found these: a subnormal edge (its square underflows) broke both formulas.
+    tri = np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, 1.175494351e-38], [0.0, y, 1.0]]])
+    c = vertex_coverage(tri)
+    assert np.isfinite(c).all() and 0.0 <= c[0] <= 1.0 + 1e-12
+    cloud, delta = dense_cloud(tri, 0.25)
+    assert 0.0 <= delta <= 0.25 and np.isfinite(cloud).all()
+    probe = tri[0, 0] + np.linspace(0.0, 1.0, 101)[:, None] * (tri[0, 2] - tri[0, 0])
+    assert cKDTree(cloud).query(probe)[0].max() <= delta + 1e-12
+
+
 def naive_poisson(points, order, eps):
     kept = []
     for i in order:

@@ -78,7 +78,11 @@ def vertex_coverage(tri: np.ndarray) -> np.ndarray:
         d2 = l2 * l2 * l3 / (l2 * l2 + l3 * l3 - l1 * l1)
     out = np.where(obtuse, np.maximum(d1, d2), circum)
     # Two coincident vertices: T is a segment, covered from its ends up to half its length.
-    return np.where(l1 == 0.0, 0.5 * l3, out)
+    out = np.where(l1 == 0.0, 0.5 * l3, out)
+    # No point of T is farther than T's diameter l3 from a vertex: the bound where rounding
+    # breaks the formulas on a near-degenerate triangle (an area that underflows, an obtuse
+    # test that rounds the wrong way) and they come out inf or NaN.
+    return np.where(np.isfinite(out), np.minimum(out, l3), l3)
 
 
 def dense_cloud(triangles: np.ndarray, delta_target: float) -> tuple[np.ndarray, float]:

@@ -158,8 +158,8 @@ def main(argv: list[str] | None = None) -> dict:
         # What evaluate() ran before: three fresh outputs and the reference kernel.
         n = pts.shape[0]
         val, grad, rate = np.empty(n), np.empty((n, 3)), np.empty(n)
-        h_, r_, lower, inv = psf.kernel_arrays()
-        _eval_range(h_, r_, False, lower, inv, pts, val, grad, rate, 0, n)
+        h_, p_, dt_inv, lower, inv = psf.kernel_arrays()
+        _eval_range(h_, p_, dt_inv, False, lower, inv, pts, val, grad, rate, 0, n)
         return val, grad
 
     assert all(np.array_equal(a, b) for a, b in zip(previous_evaluate(y_rand),

@@ -1,5 +1,11 @@
-"""Compiled kernels of :class:`psf_gym.field.SafetyFunction`: spline evaluation, ∂h/∂t ingest,
-difference bounds.
+"""Compiled kernels of :class:`psf_gym.field.SafetyFunction`: spline evaluation, sample copy,
+∂h/∂t samples, difference bounds.
+
+∂h/∂t is the spline of the rate samples ``(h - prev) * dt_inv`` (``prev`` the previous solve's
+samples, ``dt_inv = 1 / (t - t_prev)``, 0 for a zero rate). The kernels form each rate sample
+they need from ``h`` and ``prev`` as they go, with the same expression a rate array would
+hold, so a rate array is never written per solve (:attr:`SafetyFunction.dhdt_field` makes one
+on request) and the results are the bits it would give.
 
 Two evaluation kernels compute the same tensor-product quadratic B-spline (see
 :mod:`psf_gym.field`), bit for bit:
@@ -13,7 +19,7 @@ Two evaluation kernels compute the same tensor-product quadratic B-spline (see
      branch-free path on the flat coefficient array, with unsigned offsets (numba skips
      its negative-index wrap-around then) and without passing arrays into a helper (each
      such call costs an atomic reference-count round trip per point);
-  2. ``with_rate=False`` touches no rate coefficient;
+  2. ``with_rate=False`` touches no ``prev`` sample;
   3. the coefficient rows of point ``n + PREFETCH_AHEAD`` are prefetched while point ``n``
      is computed: one point's 9 rows are 9-12 cache lines and the out-of-order window only
      reaches the next point's loads once the current one has mostly retired, so a cold
@@ -61,7 +67,7 @@ def _prefetch(typingctx, arr, idx):
 
 
 @nb.njit(cache=True, inline="always")
-def _point(h, r, with_rate, lower, inv, x, y, z):
+def _point(h, p, dt_inv, with_rate, lower, inv, x, y, z):
     """Value, gradient (x, y, z) [per m] and rate of the spline at one world point."""
     nx, ny, nz = h.shape
     # Beyond 2 cells outside every weight hits a zero coefficient; clipping keeps ints small.
@@ -99,7 +105,7 @@ def _point(h, r, with_rate, lower, inv, x, y, z):
                 rv += wz[c] * hv
                 rz += dz[c] * hv
                 if with_rate:
-                    rr += wz[c] * r[i, j, k]
+                    rr += wz[c] * ((hv - p[i, j, k]) * dt_inv)
             pv += wy[b] * rv
             py += dy[b] * rv
             pz += wy[b] * rz
@@ -113,7 +119,7 @@ def _point(h, r, with_rate, lower, inv, x, y, z):
 
 
 @nb.njit(cache=True)
-def _eval_range(h, r, with_rate, lower, inv, pts, val, grad, rate, lo, hi):
+def _eval_range(h, p, dt_inv, with_rate, lower, inv, pts, val, grad, rate, lo, hi):
     """Reference evaluation of points ``lo:hi``; returns the count of non-finite rows."""
     bad = 0
     for n in range(lo, hi):
@@ -121,7 +127,7 @@ def _eval_range(h, r, with_rate, lower, inv, pts, val, grad, rate, lo, hi):
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             bad += 1
             x = y = z = 0.0
-        v, gx, gy, gz, dr = _point(h, r, with_rate, lower, inv, x, y, z)
+        v, gx, gy, gz, dr = _point(h, p, dt_inv, with_rate, lower, inv, x, y, z)
         val[n], grad[n, 0], grad[n, 1], grad[n, 2], rate[n] = v, gx, gy, gz, dr
     return bad
 
@@ -140,12 +146,12 @@ def _pick(k, x0, x1, x2):
 
 
 @nb.njit(cache=True, boundscheck=False)
-def _fast_range(h, r, with_rate, lower, inv, pts, val, grad, rate, lo, hi):
+def _fast_range(h, p, dt_inv, with_rate, lower, inv, pts, val, grad, rate, lo, hi):
     """:func:`_eval_range` (same arguments, same bits), interior points on a fast path;
     ``rate`` is only written when ``with_rate`` is True (else it may have any length)."""
     nx, ny, nz = h.shape
     nyz = ny * nz
-    hf, rf = h.reshape(nx * nyz), r.reshape(r.size)
+    hf, pf = h.reshape(nx * nyz), p.reshape(p.size)
     lx, ly, lz = lower[0], lower[1], lower[2]
     one, two = np.uint64(1), np.uint64(2)
     bad = 0
@@ -163,8 +169,8 @@ def _fast_range(h, r, with_rate, lower, inv, pts, val, grad, rate, lo, hi):
                         _prefetch(hf, o)
                         _prefetch(hf, o + two)
                         if with_rate:
-                            _prefetch(rf, o)
-                            _prefetch(rf, o + two)
+                            _prefetch(pf, o)
+                            _prefetch(pf, o + two)
         x, y, z = pts[n, 0], pts[n, 1], pts[n, 2]
         if not (math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             bad += 1
@@ -175,7 +181,7 @@ def _fast_range(h, r, with_rate, lower, inv, pts, val, grad, rate, lo, hi):
         w = min(max((z - lz) * inv - 0.5, -2.0), nz + 1.0)
         mi, mj, mk = math.floor(u + 0.5), math.floor(v + 0.5), math.floor(w + 0.5)
         if not (1 <= mi < nx - 1 and 1 <= mj < ny - 1 and 1 <= mk < nz - 1):
-            vv, gx, gy, gz, dr = _point(h, r, with_rate, lower, inv, x, y, z)
+            vv, gx, gy, gz, dr = _point(h, p, dt_inv, with_rate, lower, inv, x, y, z)
             val[n], grad[n, 0], grad[n, 1], grad[n, 2] = vv, gx, gy, gz
             if with_rate:
                 rate[n] = dr
@@ -198,8 +204,9 @@ def _fast_range(h, r, with_rate, lower, inv, pts, val, grad, rate, lo, hi):
                 rz += dz2 * h2
                 rr = 0.0
                 if with_rate:
-                    rr = wz0 * rf[o] + wz1 * rf[o + one]
-                    rr += wz2 * rf[o + two]
+                    rr = (wz0 * ((h0 - pf[o]) * dt_inv)
+                          + wz1 * ((h1 - pf[o + one]) * dt_inv))
+                    rr += wz2 * ((h2 - pf[o + two]) * dt_inv)
                 if b == 0:
                     pv, py, pz, pr = wyb * rv, dyb * rv, wyb * rz, wyb * rr
                 else:
@@ -223,35 +230,50 @@ def _fast_range(h, r, with_rate, lower, inv, pts, val, grad, rate, lo, hi):
 
 
 @nb.njit(cache=True)
-def _fast_serial(h, r, with_rate, lower, inv, pts, val, grad, rate):
-    return _fast_range(h, r, with_rate, lower, inv, pts, val, grad, rate, 0, pts.shape[0])
+def _fast_serial(h, p, dt_inv, with_rate, lower, inv, pts, val, grad, rate):
+    return _fast_range(h, p, dt_inv, with_rate, lower, inv, pts, val, grad, rate, 0,
+                       pts.shape[0])
 
 
 @nb.njit(cache=True, parallel=True)
-def _fast_parallel(h, r, with_rate, lower, inv, pts, val, grad, rate):
+def _fast_parallel(h, p, dt_inv, with_rate, lower, inv, pts, val, grad, rate):
     n = pts.shape[0]
     chunks = (n + 255) // 256
     bad = 0
     for c in nb.prange(chunks):
-        bad += _fast_range(h, r, with_rate, lower, inv, pts, val, grad, rate, 256 * c,
+        bad += _fast_range(h, p, dt_inv, with_rate, lower, inv, pts, val, grad, rate, 256 * c,
                            min(256 * (c + 1), n))
     return bad
 
 
-@nb.njit(cache=True)
-def _ingest(src, prev, inv_dt, dst, rate):
-    """dst = src, rate = (src - prev) * inv_dt in one pass; returns the non-finite count."""
-    nx, ny, nz = src.shape
-    bad = 0
-    for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
-                v = src[i, j, k]
-                if not math.isfinite(v):
-                    bad += 1
-                dst[i, j, k] = v
-                rate[i, j, k] = (v - prev[i, j, k]) * inv_dt
-    return bad
+@nb.njit(cache=True, boundscheck=False, parallel=True)
+def _copy_checked(src, dst):
+    """dst = src (C arrays, planes in parallel); returns the non-finite count."""
+    n0 = src.shape[0]
+    bads = np.zeros(n0, dtype=np.int64)
+    for i in nb.prange(n0):
+        s, d = src[i].ravel(), dst[i].ravel()
+        bad = 0
+        for c in range(s.shape[0]):
+            v = s[c]
+            bad += not math.isfinite(v)
+            d[c] = v
+        bads[i] = bad
+    return bads.sum()
+
+
+@nb.njit(cache=True, boundscheck=False, parallel=True)
+def _nonfinite_count(a):
+    """Number of NaN/inf entries of the C array ``a`` (planes in parallel)."""
+    n0 = a.shape[0]
+    bads = np.zeros(n0, dtype=np.int64)
+    for i in nb.prange(n0):
+        s = a[i].ravel()
+        bad = 0
+        for c in range(s.shape[0]):
+            bad += not math.isfinite(s[c])
+        bads[i] = bad
+    return bads.sum()
 
 
 @nb.njit(cache=True, boundscheck=False, parallel=True)

@@ -29,12 +29,13 @@ import numpy as np
 
 # _eval_range is the reference kernel (tests, benchmarks); re-exported from here.
 from psf_gym._field_kernels import (
+    _copy_checked,
     _difference,
     _difference_bounds,
     _eval_range,  # noqa: F401
     _fast_parallel,
     _fast_serial,
-    _ingest,
+    _nonfinite_count,
 )
 from psf_gym.errors import GridError, InvalidInputError, InvalidParameterError, check_finite
 from psf_gym.field_bounds import BlockBounds
@@ -102,8 +103,14 @@ class SafetyFunction:
         self._h = self._coefficients("h", h)
         self._t = float(check_finite("t", t, shape=()))
         self._zeros: np.ndarray | None = None
-        self._rate = self._zero_rate()
+        self._hold(self._h, 0.0)
         self._bounds: dict[str, float | BlockBounds] = {}
+
+    def _hold(self, prev: np.ndarray, dt_inv: float) -> None:
+        # ∂h/∂t samples are (h - prev) * dt_inv, formed where a kernel reads them (see
+        # psf_gym._field_kernels): prev = h with dt_inv = 0 is the zero rate.
+        self._prev, self._dt_inv = prev, float(dt_inv)
+        self._rate: np.ndarray | None = None  # dhdt_field, made on request
 
     def update(self, h_new, t: float, *, copy: bool = True) -> None:
         """Advance to a new solve ``h_new`` at time ``t`` [s] > the current ``t``.
@@ -126,17 +133,15 @@ class SafetyFunction:
         """
         tn = self._next_time(t)
         if h_new is self._h:
-            self._rate = self._zero_rate()
+            self._hold(self._h, 0.0)
             self._t = tn
             self._bounds["rate"] = 0.0
             return
-        inv_dt = 1.0 / (tn - self._t)
-        rate = np.empty_like(self._h)
         if copy:
             src = np.ascontiguousarray(self._grid.check_array("h_new", h_new, dtype=np.float64))
             h = np.empty_like(self._h)
-            # Copy, difference and check finiteness in one pass: this runs every control step.
-            bad = _ingest(src, self._h, inv_dt, h, rate)
+            with kernel_threads():  # (all cores only while the machine is otherwise idle)
+                bad = _copy_checked(src, h)
         else:
             h = self._grid.check_array("h_new", h_new)
             if not (h.dtype == np.float64 and h.flags.c_contiguous and h.flags.writeable
@@ -144,37 +149,37 @@ class SafetyFunction:
                 raise InvalidParameterError(
                     "update(copy=False) needs a C-contiguous, writeable float64 array that "
                     f"owns its memory; got dtype {h.dtype}, flags {h.flags}; use copy=True")
-            with kernel_threads():  # (all cores only while the machine is otherwise idle)
-                bad = _difference(h, self._h, inv_dt, rate)
+            with kernel_threads():
+                bad = _nonfinite_count(h)
         if bad:
             raise InvalidInputError(f"h_new contains {bad} non-finite value(s) (NaN or inf)")
-        h.setflags(write=False)
-        rate.setflags(write=False)
-        self._h, self._rate, self._t, self._bounds = h, rate, tn, {}
+        self._replace(h, tn)
 
     def advance(self, t: float, produce) -> None:
-        """:meth:`update` with samples that ``produce`` writes along with their ∂h/∂t.
+        """:meth:`update` with samples that ``produce`` writes straight into the field.
 
         Args:
             t: Time stamp [s], > the current one.
-            produce: ``produce(prev, inv_dt, h, rate) -> int`` fills the fresh float64 arrays
-                ``h`` (new samples) and ``rate`` (exactly ``(h - prev) * inv_dt``, as
-                :meth:`update` computes it) from the current samples ``prev`` and ``inv_dt =
-                1 / (t - t_prev)``; returns the non-finite count of ``h``. E.g. ``partial(
-                psf_gym.interior.extend_interior_rate, h, free, layers)`` (one pass).
+            produce: ``produce(h) -> int`` fills the fresh (nx, ny, nz) float64 array ``h``
+                with the new samples and returns its non-finite count, e.g. ``partial(
+                psf_gym.interior.extend_interior_into, h_solve, free, layers)`` (one pass
+                where :meth:`update` would take the extension's output and copy it).
 
         Raises:
             InvalidParameterError: If ``t`` does not increase.
             InvalidInputError: If ``produce`` reports non-finite samples.
         """
         tn = self._next_time(t)
-        h, rate = np.empty_like(self._h), np.empty_like(self._h)
-        bad = int(produce(self._h, 1.0 / (tn - self._t), h, rate))
+        h = np.empty_like(self._h)
+        bad = int(produce(h))
         if bad:
             raise InvalidInputError(f"the new samples contain {bad} non-finite value(s)")
+        self._replace(h, tn)
+
+    def _replace(self, h: np.ndarray, t: float) -> None:
         h.setflags(write=False)
-        rate.setflags(write=False)
-        self._h, self._rate, self._t, self._bounds = h, rate, tn, {}
+        self._hold(self._h, 1.0 / (t - self._t))
+        self._h, self._t, self._bounds = h, t, {}
 
     def _next_time(self, t) -> float:
         tn = float(check_finite("t", t, shape=()))
@@ -183,12 +188,6 @@ class SafetyFunction:
                 f"update time must increase: got t={tn} s, current t={self._t} s"
             )
         return tn
-
-    def _zero_rate(self) -> np.ndarray:
-        if self._zeros is None:
-            self._zeros = np.zeros_like(self._h)
-            self._zeros.setflags(write=False)
-        return self._zeros
 
     @property
     def grid(self) -> VoxelGrid:
@@ -202,7 +201,20 @@ class SafetyFunction:
 
     @property
     def dhdt_field(self) -> np.ndarray:
-        """Current ∂h/∂t samples (nx, ny, nz) [1/s], read-only."""
+        """Current ∂h/∂t samples (nx, ny, nz) [1/s], read-only: ``(h - h_prev) / (t -
+        t_prev)`` (made on first access; the queries form the samples they need)."""
+        if self._rate is None:
+            if self._dt_inv == 0.0:
+                if self._zeros is None:
+                    self._zeros = np.zeros_like(self._h)
+                    self._zeros.setflags(write=False)
+                rate = self._zeros
+            else:
+                rate = np.empty_like(self._h)
+                with kernel_threads():
+                    _difference(self._h, self._prev, self._dt_inv, rate)
+                rate.setflags(write=False)
+            self._rate = rate
         return self._rate
 
     @property
@@ -225,8 +237,8 @@ class SafetyFunction:
         rate = np.empty(n) if with_rate else _NO_RATE
         kernel = _fast_parallel if n >= self.parallel_min_points else _fast_serial
         # The kernel checks finiteness itself, saving a pass over the points in the hot path.
-        bad = kernel(self._h, self._rate, with_rate, self._grid.lower, self._inv, pts, val,
-                     grad, rate)
+        bad = kernel(self._h, self._prev, self._dt_inv, with_rate, self._grid.lower, self._inv,
+                     pts, val, grad, rate)
         if bad:
             raise InvalidInputError(
                 f"points contains non-finite values (NaN or inf) in {bad} row(s); every "
@@ -307,14 +319,16 @@ class SafetyFunction:
                                                          self._grid.spacing)
         return cache
 
-    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        """(h, ∂h/∂t samples, grid lower corner (3,) [m], 1/spacing [1/m]): what the
-        compiled evaluations ``_eval_range`` and ``_fast_range`` (same arguments, same
-        results; see :mod:`psf_gym._field_kernels`) read, for kernels that fuse the query."""
-        return self._h, self._rate, self._grid.lower, self._inv
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray, float]:
+        """(h, previous samples, 1 / (t - t_prev) [1/s] (0: zero rate), grid lower corner
+        (3,) [m], 1/spacing [1/m]): what the compiled evaluations ``_eval_range`` and
+        ``_fast_range`` (same arguments, same results; see :mod:`psf_gym._field_kernels`)
+        read, for kernels that fuse the query. Both arrays are read-only and replaced, never
+        written, by :meth:`update`, :meth:`advance` and :meth:`reset`."""
+        return self._h, self._prev, self._dt_inv, self._grid.lower, self._inv
 
     def dhdt_bound(self) -> float:
         """Upper bound on ``|∂h/∂t|`` [per s] over all space: the largest rate sample."""
         if "rate" not in self._bounds:
-            self._bounds["rate"] = _max_abs(self._rate)
+            self._bounds["rate"] = _max_abs(self.dhdt_field)
         return self._bounds["rate"]

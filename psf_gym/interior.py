@@ -127,22 +127,25 @@ def _touches_blocked(free, i, j, k):
 @nb.njit(parallel=True, cache=True, boundscheck=False)
 def _first_free_mean(h, free):
     """Mean value of the free cells with a blocked 6-neighbour in the grid (the first free
-    layer: exactly the free cells next to a cell labelled 1).
+    layer: exactly the free cells next to a cell labelled 1); ``free`` as uint8 (a bool
+    mask's ``view(np.uint8)``).
 
     It reads the mask only, so it runs before the labels and the fill can follow each slab's
-    labels (:func:`_layers_fill_rate`). Per-slab partial sums added in slab order, so the mean
+    labels (:func:`_layers_fill`). Per-slab partial sums added in slab order, so the mean
     does not depend on the thread count; the rows' interior cells (no grid face next to them)
     are a branch-free loop into elementwise accumulators over k (a scalar float sum cannot be
-    vectorized without reassociating it).
+    vectorized without reassociating it), which add ``h·hit`` with the hit as 0.0 or 1.0:
+    the same sum as adding only the hits (0.56 against 0.89 ms at 100³ for a select).
     """
     nx, ny, nz = h.shape
     sums = np.zeros(nx)
-    counts = np.zeros(nx, dtype=np.int64)
+    counts = np.zeros(nx)
+    one = np.uint8(1)
     for i in nb.prange(nx):
         total = 0.0
-        count = 0
+        count = 0.0
         acc = np.zeros(nz)
-        hits = np.zeros(nz, dtype=np.int64)
+        hits = np.zeros(nz)
         for j in range(ny):
             inner = 0 < i < nx - 1 and 0 < j < ny - 1
             # (inner rows: only their two end cells here, the rest below)
@@ -150,21 +153,22 @@ def _first_free_mean(h, free):
             for k in range(0, nz, kstep):
                 if free[i, j, k] and _touches_blocked(free, i, j, k):
                     total += h[i, j, k]
-                    count += 1
+                    count += 1.0
             if inner and nz > 2:
                 fm, fp, jm, jp, row, hr = (free[i - 1, j], free[i + 1, j], free[i, j - 1],
                                            free[i, j + 1], free[i, j], h[i, j])
                 for k in range(1, nz - 1):
-                    hit = row[k] & ~(fm[k] & fp[k] & jm[k] & jp[k] & row[k - 1] & row[k + 1])
-                    acc[k] += hr[k] if hit else 0.0
-                    hits[k] += 1 if hit else 0
+                    inside = fm[k] & fp[k] & jm[k] & jp[k] & row[k - 1] & row[k + 1]
+                    hit = np.float64(row[k] & (inside ^ one))
+                    acc[k] += hr[k] * hit
+                    hits[k] += hit
         for k in range(nz):
             total += acc[k]
             count += hits[k]
         sums[i] = total
         counts[i] = count
     total = 0.0
-    count = 0
+    count = 0.0
     for i in range(nx):
         total += sums[i]
         count += counts[i]
@@ -188,23 +192,20 @@ def _fill(h, label, slope, layers, out):
 
 
 @nb.njit(parallel=True, cache=True, boundscheck=False)
-def _layers_fill_rate(label, h, prev, layers, slope, inv_dt, out, rate):
-    """The y and z label passes of each slab, then its fill and ``rate = (out - prev) *
-    inv_dt`` while the slab's labels are in cache (after :func:`_layers_x`); returns the
-    non-finite count of ``out``. Same values as :func:`_layers`, :func:`_fill` and the
-    field's difference (``psf_gym._field_kernels._difference``) in three passes."""
+def _layers_fill(label, h, layers, slope, out):
+    """The y and z label passes of each slab, then its fill while the slab's labels are in
+    cache (after :func:`_layers_x`); returns the non-finite count of ``out``. Same values as
+    :func:`_layers` and :func:`_fill` in two passes."""
     nx = h.shape[0]
     bads = np.zeros(nx, dtype=np.int64)
     for i in nb.prange(nx):
         _layers_yz(label, i, np.empty(label.shape[2], dtype=np.int16))
-        lf, hf, pf, of, rf = label[i].ravel(), h[i].ravel(), prev[i].ravel(), out[i].ravel(), \
-            rate[i].ravel()
+        lf, hf, of = label[i].ravel(), h[i].ravel(), out[i].ravel()
         bad = 0
         for c in range(lf.shape[0]):
             v = _fill_value(hf[c], lf[c], slope, layers)
             of[c] = v
             bad += not math.isfinite(v)
-            rf[c] = (v - pf[c]) * inv_dt
         bads[i] = bad
     return bads.sum()
 
@@ -245,41 +246,33 @@ def extend_interior(h: np.ndarray, free: np.ndarray, layers: int = INTERIOR_LAYE
     label = np.empty(h.shape, dtype=np.int16)
     # All cores only while the machine is otherwise idle (see psf_gym.poisson._threads).
     with kernel_threads():
-        slope = float(_first_free_mean(h, free))
+        slope = float(_first_free_mean(h, free.view(np.uint8)))
         _layers(free, int(layers) + 1, label)
         _fill(h, label, max(slope, 0.0), int(layers), out)
     return out
 
 
-def extend_interior_rate(h: np.ndarray, free: np.ndarray, layers: int, prev: np.ndarray,
-                         inv_dt: float, out: np.ndarray, rate: np.ndarray) -> int:
-    """:func:`extend_interior` into ``out`` fused with ``rate = (out - prev) * inv_dt``.
+def extend_interior_into(h: np.ndarray, free: np.ndarray, layers: int, out: np.ndarray) -> int:
+    """:func:`extend_interior` into ``out``, the labels' last passes and the fill fused slab
+    by slab (bitwise the same); returns the number of non-finite values written.
 
     The producer that :meth:`psf_gym.field.SafetyFunction.advance` takes (bind ``h``,
-    ``free`` and ``layers`` first): the labels' last passes, the fill and the difference run
-    slab by slab while each slab's labels are in cache. Bitwise :func:`extend_interior`
-    followed by ``SafetyFunction.update``'s difference.
+    ``free`` and ``layers`` first): the field's new samples are written once, in place.
 
     Args:
         h: (nx, ny, nz) float64 C-contiguous Poisson solution, 0 on occupied cells.
         free: (nx, ny, nz) bool, the free cells of that solve.
         layers: Number of graded occupied layers, 1..100.
-        prev: (nx, ny, nz) float64 previous samples.
-        inv_dt: 1 / (t - t_prev) [1/s].
-        out, rate: (nx, ny, nz) float64 C-contiguous outputs.
-
-    Returns:
-        Number of non-finite values written to ``out``.
+        out: (nx, ny, nz) float64 C-contiguous output (not ``h``).
     """
     _check_layers(layers)
     h = np.ascontiguousarray(h, dtype=np.float64)
     free = np.ascontiguousarray(free, dtype=np.bool_)
-    for name, a in (("free", free), ("prev", prev), ("out", out), ("rate", rate)):
+    for name, a in (("free", free), ("out", out)):
         if a.shape != h.shape:
             raise InvalidParameterError(f"{name} has shape {a.shape}, h has shape {h.shape}")
     label = np.empty(h.shape, dtype=np.int16)
     with kernel_threads():
-        slope = max(float(_first_free_mean(h, free)), 0.0)
+        slope = max(float(_first_free_mean(h, free.view(np.uint8))), 0.0)
         _layers_x(free, int(layers) + 1, label)
-        return int(_layers_fill_rate(label, h, prev, int(layers), slope, float(inv_dt), out,
-                                     rate))
+        return int(_layers_fill(label, h, int(layers), slope, out))

@@ -33,7 +33,7 @@ from psf_gym.buffer import buffer, discretization_margin
 from psf_gym.errors import EmptyFreeSpaceError, InvalidParameterError, UnknownOptionError
 from psf_gym.field import SafetyFunction
 from psf_gym.grid import VoxelGrid
-from psf_gym.interior import extend_interior, extend_interior_rate
+from psf_gym.interior import extend_interior, extend_interior_into
 from psf_gym.poisson import solve
 from psf_gym.shape_cache import ShapeCache
 
@@ -234,9 +234,10 @@ class PSFPipeline:
         if not res.converged:
             self._met_tol = float("inf")
         if warm and self.interior_layers:
-            # The extension and its ∂h/∂t in one pass, into the field's fresh arrays; the
-            # solver's own h stays the next warm start.
-            self.psf.advance(t, partial(extend_interior_rate, res.h, free, self.interior_layers))
+            # The extension written straight into the field's new samples (∂h/∂t needs no
+            # pass: the field keeps the previous samples); the solver's own h stays the
+            # next warm start.
+            self.psf.advance(t, partial(extend_interior_into, res.h, free, self.interior_layers))
         elif warm:
             self.psf.update(res.h, t)  # (a copy: res.h is the next warm start)
         else:

@@ -6,6 +6,14 @@ import os
 import warnings
 
 import pytest
+from hypothesis import settings
+
+# HYPOTHESIS_PROFILE=ci (set by .ci/run): the property tests draw the same examples on every
+# run, so a landing is not decided by a random draw (a draw that fails there is a bug older
+# than the change under test). Local runs keep drawing new examples: that is where rare
+# inputs turn up (session 9's degenerate triangle).
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 
 @pytest.fixture

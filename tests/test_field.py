@@ -258,18 +258,41 @@ def test_fast_kernel_equals_the_reference_kernel_bit_for_bit(seed, with_rate):
     rng = np.random.default_rng(seed)
     h = _smooth_random(rng)
     h[rng.random(GRID.shape) < 0.3] = 0.0  # zeros and negative samples: signed-zero cases
-    r = rng.normal(size=GRID.shape)
+    p = rng.normal(size=GRID.shape)
+    dt_inv = float(rng.uniform(0.5, 200.0))
     n = 300
     # interior, near-face, outside and far-outside points, a few non-finite rows
     y = np.concatenate([_interior(rng, n // 3), _on_faces(rng, n // 3),
                         rng.uniform(GRID.lower - 0.3, GRID.upper + 0.3, (n - 2 * (n // 3), 3))])
     y[rng.integers(0, n, 3), rng.integers(0, 3, 3)] = np.nan
     out = [(np.empty(n), np.empty((n, 3)), np.empty(n)) for _ in range(2)]
-    bad = [k(h, r, with_rate, GRID.lower, 1.0 / GRID.spacing, y, *o, 0, n)
+    bad = [k(h, p, dt_inv, with_rate, GRID.lower, 1.0 / GRID.spacing, y, *o, 0, n)
            for k, o in zip((_eval_range, _fast_range), out, strict=True)]
     assert bad[0] == bad[1] == np.isnan(y).any(axis=1).sum()
     for a, b in zip(out[0][:2 + with_rate], out[1][:2 + with_rate], strict=True):
         np.testing.assert_array_equal(_bits(a), _bits(b))
+    if with_rate:
+        # The rate formed from h and p on the fly is bitwise the spline of the rate samples.
+        r = (h - p) * dt_inv
+        spline = (np.empty(n), np.empty((n, 3)), np.empty(n))
+        _fast_range(r, r, 0.0, False, GRID.lower, 1.0 / GRID.spacing, y, *spline, 0, n)
+        np.testing.assert_array_equal(_bits(out[1][2]), _bits(spline[0]))
+
+
+def test_rate_queries_match_the_rate_field_and_need_no_rate_pass():
+    rng = np.random.default_rng(12)
+    h0, h1 = _smooth_random(rng), _smooth_random(rng)
+    sf = SafetyFunction(GRID, h0, t=0.0)
+    sf.update(h1, 0.25)
+    h, prev, dt_inv, _, _ = sf.kernel_arrays()
+    assert h is sf.h and prev is not h and dt_inv == 4.0 and sf._rate is None
+    y = _interior(rng, 200)
+    q = sf.query(y)
+    np.testing.assert_allclose(sf.dhdt_field, (h1 - h0) * 4.0, rtol=0, atol=1e-12)
+    twin = SafetyFunction(GRID, sf.dhdt_field)
+    np.testing.assert_array_equal(q.dhdt, twin.evaluate(y)[0])
+    assert not sf.dhdt_field.flags.writeable and sf.dhdt_field is sf.dhdt_field
+    assert sf.dhdt_bound() == np.max(np.abs(sf.dhdt_field))
 
 
 def test_update_with_the_same_samples_keeps_h_and_cache_and_zeroes_the_rate():

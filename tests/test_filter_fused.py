@@ -197,9 +197,8 @@ def test_non_finite_field_brakes_on_both_paths(scene):
     robot, samples, psf, states = scene
     q, v = states[2]
     bad = pickle.loads(pickle.dumps(psf))
-    rate = bad.dhdt_field.copy()
-    rate[...] = -np.inf  # corrupt ∂h/∂t behind the field's back: the filter must brake
-    bad._rate = rate
+    # Corrupt ∂h/∂t behind the field's back (its previous samples): the filter must brake.
+    bad._prev, bad._dt_inv, bad._rate = np.full_like(bad.h, np.inf), 1.0, None
     a = SafetyFilter(robot, samples, dt=DT).filter(q, v, bad)
     b = SafetyFilter(robot, samples, dt=DT).filter(q, v, bad, reference=True)
     assert a.status is b.status is FilterStatus.BRAKE

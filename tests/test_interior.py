@@ -131,41 +131,35 @@ def test_first_free_layer_mean_on_any_shape(seed):
             near |= np.roll(occ, s, axis=a)[1:-1, 1:-1, 1:-1]
     first = free & near
     expected = h[first].mean() if first.any() else 0.0
-    assert _first_free_mean(h, free) == pytest.approx(expected, rel=1e-12)
+    assert _first_free_mean(h, free.view(np.uint8)) == pytest.approx(expected, rel=1e-12)
 
 
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 10_000), st.integers(1, 12))
-def test_fused_extension_and_rate_are_bitwise_the_separate_passes(seed, layers):
-    from psf_gym._field_kernels import _difference
-    from psf_gym.interior import extend_interior_rate
+def test_fused_extension_is_bitwise_the_separate_passes(seed, layers):
+    from psf_gym.interior import extend_interior_into
 
     rng = np.random.default_rng(seed)
     shape = tuple(int(v) for v in rng.integers(1, 14, 3))
     free = rng.random(shape) < rng.uniform(0.05, 0.95)
     h = np.where(free, rng.uniform(0.01, 1.0, shape), 0.0)
-    prev = rng.normal(size=shape)
-    out, rate = np.empty(shape), np.empty(shape)
-    assert extend_interior_rate(h, free, layers, prev, 37.5, out, rate) == 0
-    want = extend_interior(h, free, layers)
-    want_rate = np.empty(shape)
-    _difference(want, prev, 37.5, want_rate)
-    np.testing.assert_array_equal(out, want)
-    np.testing.assert_array_equal(rate, want_rate)
+    out = np.empty(shape)
+    assert extend_interior_into(h, free, layers, out) == 0
+    np.testing.assert_array_equal(out, extend_interior(h, free, layers))
     # A non-finite solution value (it also reaches the slope, hence every graded cell) is
     # counted exactly as it lands in out.
     h[tuple(rng.integers(0, n) for n in shape)] = np.inf
     want_bad = np.count_nonzero(~np.isfinite(extend_interior(h, free, layers)))
-    assert extend_interior_rate(h, free, layers, prev, 1.0, out, rate) == want_bad
-    with pytest.raises(InvalidParameterError, match="prev has shape"):
-        extend_interior_rate(h, free, layers, prev.reshape(-1), 1.0, out, rate)
+    assert extend_interior_into(h, free, layers, out) == want_bad
+    with pytest.raises(InvalidParameterError, match="out has shape"):
+        extend_interior_into(h, free, layers, out.reshape(-1))
 
 
 def test_field_advance_takes_the_fused_producer_and_checks_its_input():
     from functools import partial
 
     from psf_gym.errors import InvalidInputError
-    from psf_gym.interior import extend_interior_rate
+    from psf_gym.interior import extend_interior_into
 
     grid = VoxelGrid((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (16, 16, 16))
     free = ~grid.rasterize([Sphere((0.5, 0.5, 0.5), 0.2)])
@@ -176,15 +170,15 @@ def test_field_advance_takes_the_fused_producer_and_checks_its_input():
     h1 = solve(moved, grid.spacing).h
     a = SafetyFunction(grid, extend_interior(h0, free), t=0.0)
     b = SafetyFunction(grid, extend_interior(h0, free), t=0.0)
-    a.advance(0.1, partial(extend_interior_rate, h1, moved, INTERIOR_LAYERS))
+    a.advance(0.1, partial(extend_interior_into, h1, moved, INTERIOR_LAYERS))
     b.update(extend_interior(h1, moved), 0.1)
     np.testing.assert_array_equal(a.h, b.h)
     np.testing.assert_array_equal(a.dhdt_field, b.dhdt_field)
     assert a.t == 0.1 and not a.h.flags.writeable and not a.dhdt_field.flags.writeable
     with pytest.raises(InvalidParameterError, match="must increase"):
-        a.advance(0.1, partial(extend_interior_rate, h1, moved, INTERIOR_LAYERS))
+        a.advance(0.1, partial(extend_interior_into, h1, moved, INTERIOR_LAYERS))
     bad = h1.copy()
     bad[moved] = np.nan
     with pytest.raises(InvalidInputError, match="non-finite"):
-        a.advance(0.2, partial(extend_interior_rate, bad, moved, INTERIOR_LAYERS))
+        a.advance(0.2, partial(extend_interior_into, bad, moved, INTERIOR_LAYERS))
     assert a.t == 0.1  # a failed advance leaves the field as it was

@@ -75,9 +75,9 @@ def _front(q, v_nom, fb, ib, bb, lay, floor, field, cache):
 
     ``fb``, ``ib``, ``bb`` and ``lay`` are the float, int and bool buffers and the layout
     of the step's arena (:data:`ENTRIES`), ``floor`` (n,) the speed box's floor [rad/s],
-    ``field`` (h, rate, lower, inv) and ``cache`` the block cache's ``kernel_arrays``.
+    ``field`` (h, prev, dt_inv, lower, inv) and ``cache`` the block cache's ``kernel_arrays``.
     """
-    fh, frate, flower, finv = field
+    fh, fprev, fdt, flower, finv = field
     bh, blocks, blower, binv = cache
     par, ipar = view1(fb, lay, E_PAR), view1(ib, lay, E_IPAR)
     r0, r1, scol, dcol = ipar[_R0], ipar[_R1], ipar[_SCOL], ipar[_DCOL]
@@ -93,7 +93,8 @@ def _front(q, v_nom, fb, ib, bb, lay, floor, field, cache):
     lo, hi, lower, upper = qlo[:nx], qhi[:nx], qlo[nx:], qhi[nx:]
     if _kinematics(q, fb, ib, bb, lay, pos, jac) != 0:
         return UNSUPPORTED, False
-    if _fast_range(fh, frate, True, flower, finv, pos, val, grad, rate, 0, pos.shape[0]):
+    if _fast_range(fh, fprev, fdt, True, flower, finv, pos, val, grad, rate, 0,
+                   pos.shape[0]):
         return UNSUPPORTED, False
     bspeed = par[_BSPEED]
     if bspeed > 0.0:  # SafetyFunction.query's worst case for a moving boundary

@@ -110,7 +110,8 @@ class FusedStep:
         """(local, L_t, field arrays, cache arrays, M_h, L_h) of ``psf``, recomputed only when
         the field changed: ``update``/``reset`` replace its coefficient arrays (read-only),
         and the block cache and the bounds live exactly as long as they do."""
-        key = (psf, psf.h, psf.dhdt_field)
+        arrays = psf.kernel_arrays()
+        key = (psf, arrays[0], arrays[1])  # (h, previous samples): they fix ∂h/∂t too
         old = self._psf_key
         if len(old) == 3 and old[0] is key[0] and old[1] is key[1] and old[2] is key[2]:
             return self._psf_state
@@ -122,7 +123,7 @@ class FusedStep:
             hess, grad, lip = global_bounds(filt.params, psf)
             cache = self._no_cache
         self._psf_key = key
-        self._psf_state = (local, lip, psf.kernel_arrays(), cache, hess, grad)
+        self._psf_state = (local, lip, arrays, cache, hess, grad)
         return self._psf_state
 
     def run(self, filt, q, v_nom, psf, stale: float) -> tuple[int, bool]:

@@ -15,7 +15,8 @@ boxes. Figures (medians of many repeats, after compilation, same run as their ba
   allocations) and scipy's ``RegularGridInterpolator`` (trilinear values only, no
   gradient); also with a cold cache (16 MB streamed before each call, as the Poisson solve
   does before the filter's query in a dynamic scene; the streaming is not timed);
-* ``SafetyFunction.update`` at 100^3 (copy, finiteness check and the dh/dt field).
+* ``SafetyFunction.update`` at 100^3 (copy and finiteness check; ∂h/∂t needs no pass: the
+  queries form it from the kept previous samples).
 
 Columns: median and 10th percentile (the uncontended time on a shared machine).
 
@@ -214,7 +215,7 @@ def main(argv: list[str] | None = None) -> dict:
         ("query 1000 points (+ dh/dt)", "query_1000_s", ""),
         ("evaluate 1000 random points, all threads", "evaluate_1000_threads_s", ""),
         ("  scipy RegularGridInterpolator (values only)", "scipy_trilinear_1000_s", ""),
-        ("SafetyFunction.update (copy h, dh/dt field)", "update_s", ""),
+        ("SafetyFunction.update (copy + check h)", "update_s", ""),
     ]
     print(f"{'benchmark':48s} {'median':>12s} {'p10':>12s}  target")
     for label, key, target in rows:

@@ -16,7 +16,8 @@ and at 50³ and at ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3). Me
 of a rollout; the 100³ rows at ε = 0.1 run three rollouts each, round-robin, so that load drift
 (and the solver's load-dependent thread count) hits them alike. Then the field stage alone
 at 100³ (interior grading + ∂h/∂t, what runs around the solve) against the previous
-implementation (raster-sweep layers into fresh arrays, a copying ``update``).
+implementation (raster-sweep layers into fresh arrays, a copying ``update`` and the ∂h/∂t
+samples it computed).
 
 Run: ``python benchmarks/bench_wrapper.py [--steps N] [--quick]``.
 """
@@ -40,7 +41,7 @@ from psf_gym.interior import (
     _fill,
     _first_free_mean,
     extend_interior,
-    extend_interior_rate,
+    extend_interior_into,
 )
 from psf_gym.poisson import _shell, local, mixed, multigrid, solve
 from psf_gym.wrappers import PSFSafetyWrapper
@@ -222,7 +223,7 @@ def field_stage(repeats: int) -> dict:
     h = solve(free, grid.spacing).h
     psf = SafetyFunction(grid, extend_interior(h, free))
     clock = [0.0]
-    produce = partial(extend_interior_rate, h, free, INTERIOR_LAYERS)
+    produce = partial(extend_interior_into, h, free, INTERIOR_LAYERS)
 
     def ours() -> None:
         clock[0] += 0.01
@@ -232,9 +233,11 @@ def field_stage(repeats: int) -> dict:
         label = np.empty(grid.shape, dtype=np.int16)
         _previous_layers(free, INTERIOR_LAYERS, label)
         out = np.empty_like(h)
-        _fill(h, label, max(float(_first_free_mean(h, free)), 0.0), INTERIOR_LAYERS, out)
+        slope = max(float(_first_free_mean(h, free.view(np.uint8))), 0.0)
+        _fill(h, label, slope, INTERIOR_LAYERS, out)
         clock[0] += 0.01
         psf.update(out, clock[0])
+        psf.dhdt_field  # noqa: B018 (the ∂h/∂t samples, which the session-3 update computed)
 
     times: dict[str, list[float]] = {"ours": [], "previous": []}
     for fn in (ours, previous):

@@ -42,6 +42,8 @@ def composite_spy(record_calls):
 
 def _levels_equal(a, b):
     assert len(a.levels) == len(b.levels)
+    a.build_lists()  # (deferred lists: built from the current masks and θ, compared below)
+    b.build_lists()
     for la, lb in zip(a.levels[1:], b.levels[1:], strict=True):
         assert la.nfree == lb.nfree
         np.testing.assert_array_equal(la.m, lb.m)
@@ -53,7 +55,7 @@ def _levels_equal(a, b):
             nb = np.roll(la.m, -step, axis=axis).astype(bool)
             read = free & ~nb
             np.testing.assert_array_equal(la.th[d][read], lb.th[d][read])
-        for fa, fb in zip(la.ext, lb.ext, strict=True):
+        for fa, fb in zip((*la.ext, *la.fold), (*lb.ext, *lb.fold), strict=True):
             np.testing.assert_array_equal(fa, fb)
 
 
@@ -85,12 +87,12 @@ def test_patched_hierarchy_equals_rebuild(n, seed, moves):
         patched.patch(new, idx, count)
         free = new
     used = full and patched._pending is not None
-    saved = hierarchy.PATCH_MAX_FRACTION
-    hierarchy.PATCH_MAX_FRACTION = 1.0  # patch whatever the size of the change
+    saved = hierarchy.PATCH_MAX_CELLS
+    hierarchy.PATCH_MAX_CELLS = 1.0  # patch whatever the size of the change
     try:
         patched.build(free, 0.1)
     finally:
-        hierarchy.PATCH_MAX_FRACTION = saved
+        hierarchy.PATCH_MAX_CELLS = saved
     fresh = Hierarchy(free.shape)
     fresh.build(free, 0.1)
     _levels_equal(patched, fresh)

@@ -62,7 +62,7 @@ def test_hierarchy_keeps_fold_lists_current_through_patches(record_calls, monkey
     from psf_gym.poisson import hierarchy as hierarchy_mod
 
     # Small grid: the changed boxes (rounded to 8 cells) exceed the default patch limit.
-    monkeypatch.setattr(hierarchy_mod, "PATCH_MAX_FRACTION", 1.0)
+    monkeypatch.setattr(hierarchy_mod, "PATCH_MAX_CELLS", 1.0)
     patched = record_calls(hierarchy_mod, "patch_levels")
     n = 40
     c = (np.arange(n) + 0.5) / n
@@ -93,10 +93,14 @@ def test_hierarchy_keeps_fold_lists_current_through_patches(record_calls, monkey
 def test_deferred_lists_run_dense_first_and_change_no_bit(monkeypatch):
     """Parallel coarse levels defer their lists: the first application after a build runs the
     dense kernels, the next one builds the lists; solves are bitwise those of eager lists."""
+    from psf_gym.poisson import _threads
     from psf_gym.poisson import hierarchy as hierarchy_mod
     from psf_gym.poisson._extrap import build as build_ext
     from psf_gym.poisson._planes import Deferred
 
+    # One thread count for both runs: the residual norms are sums over parallel chunks, whose
+    # last bits depend on it (the "auto" mode may switch when the load changes in between).
+    monkeypatch.setattr(_threads, "_mode", _threads.get_threads())
     n = 72  # level 1 (36³) runs the parallel kernels: its lists are deferred
     c = (np.arange(n) + 0.5) / n
     x, y, z = np.meshgrid(c, c, c, indexing="ij")

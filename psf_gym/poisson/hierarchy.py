@@ -47,15 +47,18 @@ DENSE_FIRST = 1
 """Applications of a parallel coarse level's extrapolation and fold that run the dense kernels
 after each build or patch, before the lists are built (:class:`._planes.Deferred`; 0: build
 the lists with the level, the baseline)."""
+DENSE_FIRST_SERIAL = 2
+"""The same for the serial (small) levels, which a loose update's W-cycle visits twice."""
 COARSEST_MAX_CELLS = 64
 """Coarsening stops once a level has at most this many cells."""
 PATCH = True
 """After :meth:`Hierarchy.patch`, update the coarse levels only around the changed cells
 (:mod:`._patch`); False: rebuild them (the benchmark baseline)."""
-PATCH_MAX_FRACTION = 0.05
-"""Patch only while the changed boxes cover at most this fraction of the fine grid (100^3
-benchmark, 2 threads: one obstacle moved, one box of ~3%: 31.3 vs 32.5 ms per warm solve; all
-ten moved, boxes ~1/3 of the grid: patching made it 44.1 vs 34.8 ms)."""
+PATCH_MAX_CELLS = 0.01
+"""Patch only while the changed fine cells since the last build are at most this fraction of
+the grid (a patch costs O(changed cells), :mod:`._patch`; the warm start's mask diff already
+stops listing at ``multigrid.PATCH_MAX_CHANGED`` = 0.2%, above which the hierarchy is rebuilt
+anyway)."""
 
 
 class Level:
@@ -93,6 +96,7 @@ class Level:
         self.parallel = int(np.prod(shape)) >= PARALLEL_MIN_CELLS
         self.ext: ex.Extrapolation | None = None  # coarse levels, set by Hierarchy.build
         self.fold = None  # coarse levels: residual fold lists (._fold), set with ``ext``
+        self.mark: np.ndarray | None = None  # coarse levels: ._patch scratch, on first use
 
     @property
     def s2(self) -> float:
@@ -161,9 +165,10 @@ def set_lists(parent: Level, coarse: Level) -> None:
     """Give ``coarse`` the extrapolation and fold lists of its current masks: built now on
     small levels, :class:`._planes.Deferred` (:data:`DENSE_FIRST` dense applications first) on
     parallel ones."""
-    if coarse.parallel and DENSE_FIRST > 0:
-        coarse.ext = Deferred(DENSE_FIRST)
-        coarse.fold = Deferred(DENSE_FIRST, parent.m)
+    dense = DENSE_FIRST if coarse.parallel else DENSE_FIRST_SERIAL
+    if dense > 0:
+        coarse.ext = Deferred(dense)
+        coarse.fold = Deferred(dense, parent.m)
     else:
         coarse.ext = ex.build(coarse.m, coarse.th)
         coarse.fold = build_fold(parent.m, coarse.m)
@@ -195,7 +200,7 @@ class Hierarchy:
         self._split: SplitFine | None = None
         self._split_ok = False
         self._twins: dict[int, SplitFine] = {}
-        self._pending: list | None = None  # changed fine boxes since the last valid coarsening
+        self._pending: list | None = None  # changed fine cells since the last valid coarsening
         self._patched: np.ndarray | None = None  # the mask the last patch brought _last to
         self.shell = None  # warm-start shell buffers (multigrid, ._shell), made on first use
         # The h whose float32 image is split_twin(0).x (a loose warm solve's answer, .mixed).
@@ -249,11 +254,12 @@ class Hierarchy:
             self._split_ok = False
             self._pending = None
         pending, self._pending = self._pending, None
-        if pending is not None and (sum(int(np.prod(hi - lo)) for lo, hi in pending)
-                                    > PATCH_MAX_FRACTION * np.prod(self.shape)):
-            pending = None  # the serial box kernels would cost more than a parallel rebuild
+        if pending is not None and (sum(len(c) for c in pending)
+                                    > PATCH_MAX_CELLS * np.prod(self.shape)):
+            pending = None
         if (not PATCH or pending is None or len(self.levels) != len(self._all)
-                or not patch_levels(self.levels, pending)):
+                or not patch_levels(self.levels, np.concatenate(
+                    pending or [np.empty((0, 3), dtype=np.int64)]))):
             self._coarsen()
         self._coarse_ok = True
         return fine.nfree
@@ -303,9 +309,7 @@ class Hierarchy:
         if self._coarse_ok:
             self._pending = []  # the coarse levels are valid for the mask before this patch
         if self._pending is not None and count:
-            from psf_gym.poisson.local import window_boxes
-
-            self._pending.extend(window_boxes(idx[:count], self.shape, margin=0))
+            self._pending.append(idx[:count].copy())
         self._coarse_ok = False
         if self._split is not None and self._split_ok:
             # (One pass over the changed cells instead of reloading the whole split mask.)

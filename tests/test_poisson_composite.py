@@ -100,6 +100,46 @@ def test_patched_hierarchy_equals_rebuild(n, seed, moves):
         assert used  # the scenes keep every level: the patch path itself is what is checked
 
 
+@settings(max_examples=10, deadline=None, suppress_health_check=SUPPRESS)
+@given(n=st.integers(30, 44), seed=st.integers(0, 10_000), k=st.integers(2, 5))
+def test_patch_of_cubes_moved_apart_equals_rebuild(n, seed, k):
+    """Cubes far apart each moved by one cell (an articulated obstacle: few changed cells in
+    one large box around them): the cell-list patch, every level, bit for bit."""
+    from psf_gym.poisson import _warm as wk
+    from psf_gym.poisson import hierarchy
+    from psf_gym.poisson.hierarchy import Hierarchy
+
+    rng = np.random.default_rng(seed)
+    centres = rng.integers(3, n - 3, size=(k, 3))
+    half = rng.integers(1, 4, size=(k, 3))
+    step = np.zeros((k, 3), dtype=np.int64)
+    step[np.arange(k), rng.integers(0, 3, k)] = rng.choice([-1, 1], k)
+
+    def cubes(at):
+        free = np.ones((n, n, n), dtype=bool)  # open borders: no coarse level is dropped
+        for c, w in zip(at, half, strict=True):
+            lo, hi = np.maximum(c - w, 0), np.minimum(c + w, n)
+            free[lo[0]:hi[0], lo[1]:hi[1], lo[2]:hi[2]] = False
+        return free
+
+    free, new = cubes(centres), cubes(centres + step)
+    patched = Hierarchy(free.shape)
+    patched.build(free, 0.1)
+    idx = np.empty((new.size, 3), dtype=np.int64)
+    patched.patch(new, idx, int(wk.diff_mask(new, free, idx)))
+    took = []
+    real = hierarchy.patch_levels
+    hierarchy.patch_levels = lambda lv, c: took.append(real(lv, c)) or took[-1]
+    try:
+        patched.build(new, 0.1)
+    finally:
+        hierarchy.patch_levels = real
+    assert took == [True]  # patched, not rebuilt
+    fresh = Hierarchy(new.shape)
+    fresh.build(new, 0.1)
+    _levels_equal(patched, fresh)
+
+
 def test_patch_rebuilds_when_a_level_would_empty():
     from psf_gym.poisson import _warm as wk
     from psf_gym.poisson.hierarchy import Hierarchy

@@ -20,6 +20,16 @@ def _masks(steps: int) -> list[np.ndarray]:
     return [scene(N, offset=0.2 * k / N)[0] for k in range(steps)]
 
 
+@pytest.fixture(autouse=True)
+def fixed_threads(monkeypatch):
+    """One thread count for the chains a test compares bit for bit: residual norms are sums
+    over parallel chunks, whose last bits depend on it (the "auto" mode may switch when the
+    machine's load changes between two chains)."""
+    from psf_gym.poisson import _threads
+
+    monkeypatch.setattr(_threads, "_mode", _threads.get_threads())
+
+
 @pytest.fixture
 def resumed(monkeypatch) -> list[int]:
     """Changed-cell counts of every warm solve that carried its iterate over."""

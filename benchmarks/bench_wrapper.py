@@ -13,7 +13,8 @@ start (a float64 base with float32 corrections instead of the float32 loose upda
 windowed update of ``psf_gym.poisson.local`` switched on, the shell relaxation at radius 6,
 10 passes, ω 1.4), with session 5's (windows, no shell: ``multigrid.SHELL = False``),
 and at 50³ and at ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3). Medians over the steps
-of a rollout; the 100³ rows at ε = 0.1 run three rollouts each, round-robin, so that load drift
+of a rollout (and the total's 95th percentile and maximum, the tail a fixed control rate
+must absorb); the 100³ rows at ε = 0.1 run three rollouts each, round-robin, so that load drift
 (and the solver's load-dependent thread count) hits them alike. Then the field stage alone
 at 100³ (interior grading + ∂h/∂t, what runs around the solve) against the previous
 implementation (raster-sweep layers into fresh arrays, a copying ``update`` and the ∂h/∂t
@@ -144,6 +145,9 @@ def _dynamic_rows(resolution: float, eps: float, steps: int, warm_tol: float,
 def _summary(rows: list[dict], errors: list[float], grid: int, samples: int,
              warm_tol: float) -> dict:
     out = {k: float(np.median([r[k] for r in rows])) for k in rows[0]}
+    totals = [r["total"] for r in rows]
+    # The tail matters at a fixed control rate: the 95th percentile and the slowest step.
+    out.update(total_p95=float(np.percentile(totals, 95)), total_max=float(np.max(totals)))
     out.update(grid=grid, samples=samples, warm_tol=warm_tol,
                max_rel_error=max(errors) if errors else float("nan"))
     return out
@@ -273,13 +277,14 @@ def main(quick: bool = False, steps: int | None = None) -> dict:
           f"{s['filtered_steps_per_s']:.0f} steps/s, ratio {s['ratio']:.2f}")
     print(f"{'dynamic scene':28s} {'grid':>4s} {'N':>4s} {'occ':>6s} {'buffer':>6s} "
           f"{'solve':>7s} {'field':>6s} {'cyc':>4s} {'qp':>6s} {'total':>7s} {'err':>8s}"
-          "  [median ms]")
+          f" {'p95':>7s} {'max':>7s}  [median ms; total's 95th percentile and max]")
     for name, d in figures.items():
         if not name.startswith("dynamic"):
             continue
         print(f"{name:28s} {d['grid']:4d} {d['samples']:4d} {d['occupancy']:6.2f} "
               f"{d['buffer']:6.2f} {d['solve']:7.2f} {d['field']:6.2f} {d['cycles']:4.0f} "
-              f"{d['qp']:6.3f} {d['total']:7.2f} {d['max_rel_error']:8.1e}")
+              f"{d['qp']:6.3f} {d['total']:7.2f} {d['max_rel_error']:8.1e} "
+              f"{d['total_p95']:7.2f} {d['total_max']:7.2f}")
     for tol in WARM_TOLS[1:]:
         d = figures[f"dynamic_100_eps0.1_tol{tol:g}"]
         print(f"same run: step at warm_tol 1e-4 / warm_tol {tol:g} = "

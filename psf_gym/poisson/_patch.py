@@ -134,6 +134,8 @@ def patch_levels(levels: list, cells: np.ndarray) -> bool:
 
     src = np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 3)
     for l in range(1, len(levels)):
+        if len(src) == 0:
+            break  # nothing changed on the finer level: this one and those below stay valid
         parent, coarse = levels[l - 1], levels[l]
         if coarse.mark is None:
             coarse.mark = np.zeros(coarse.m.shape, dtype=np.uint8)

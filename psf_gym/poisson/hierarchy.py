@@ -162,9 +162,10 @@ class Level:
 
 
 def set_lists(parent: Level, coarse: Level) -> None:
-    """Give ``coarse`` the extrapolation and fold lists of its current masks: built now on
-    small levels, :class:`._planes.Deferred` (:data:`DENSE_FIRST` dense applications first) on
-    parallel ones."""
+    """Give ``coarse`` the extrapolation and fold lists of its current masks:
+    :class:`._planes.Deferred`, with :data:`DENSE_FIRST` (parallel levels) or
+    :data:`DENSE_FIRST_SERIAL` (small ones) dense applications first; built now when that
+    count is 0."""
     dense = DENSE_FIRST if coarse.parallel else DENSE_FIRST_SERIAL
     if dense > 0:
         coarse.ext = Deferred(dense)

@@ -8,7 +8,7 @@ multigrid variants are timed round-robin so that load drift hits them alike):
   W-cycle on level 1, split red-black layout on the finest level) on the default threads
   ("auto": all cores while the machine is otherwise idle) and on 1 thread, vs the same with
   float64 cycles (``mixed.ENABLED = False``), vs float64 V-cycles on float64 coarse levels
-  (``COARSE_GAMMA = 1``, ``hierarchy.COARSE_DTYPE = float64``: the previous iteration), vs the
+  (``COARSE_GAMMA = 1``, ``level.COARSE_DTYPE = float64``: the previous iteration), vs the
   natural-layout float64 multigrid and red-black SOR (the paper's), and vs the session-3 cycle
   with 2 instead of :data:`~psf_gym.poisson.multigrid.NU_FINE` = 3 fine sweeps (``_nu2``);
 * warm update to 1e-4 from the previous 1e-6 solution after ONE obstacle or ALL obstacles moved
@@ -35,7 +35,7 @@ from contextlib import contextmanager
 import numpy as np
 
 from psf_gym import poisson
-from psf_gym.poisson import composite, hierarchy, local, multigrid
+from psf_gym.poisson import composite, hierarchy, level, local, multigrid
 from psf_gym.poisson import mixed as mixed_mod
 from psf_gym.poisson.hierarchy import get_hierarchy, invalidate_cache
 
@@ -119,7 +119,7 @@ def _config(mixed: bool = True, gamma: int | None = None, split: bool = True,
             composite_update: bool = False, patch: bool = True):
     """Temporarily switch solver variants (the baselines of the same run)."""
     saved = (mixed_mod.ENABLED, multigrid.COARSE_GAMMA, multigrid.SPLIT_FINE, local.ENABLED,
-             poisson._threads.thread_mode(), hierarchy.COARSE_DTYPE,
+             poisson._threads.thread_mode(), level.COARSE_DTYPE,
              getattr(hierarchy._CACHE, "store", None), multigrid.NU_FINE, mixed_mod.WARM,
              composite.ENABLED, hierarchy.PATCH)
     mixed_mod.ENABLED, multigrid.SPLIT_FINE, local.ENABLED = mixed, split, local_update
@@ -132,9 +132,9 @@ def _config(mixed: bool = True, gamma: int | None = None, split: bool = True,
         multigrid.COARSE_GAMMA = gamma
     if threads is not None:
         poisson.set_threads(threads)
-    if coarse is not hierarchy.COARSE_DTYPE:
-        _STORES.setdefault(hierarchy.COARSE_DTYPE, saved[6] or {})
-        hierarchy.COARSE_DTYPE = coarse
+    if coarse is not level.COARSE_DTYPE:
+        _STORES.setdefault(level.COARSE_DTYPE, saved[6] or {})
+        level.COARSE_DTYPE = coarse
         hierarchy._CACHE.store = _STORES.setdefault(coarse, {})
     try:
         yield
@@ -142,7 +142,7 @@ def _config(mixed: bool = True, gamma: int | None = None, split: bool = True,
         (mixed_mod.ENABLED, multigrid.COARSE_GAMMA, multigrid.SPLIT_FINE,
          local.ENABLED) = saved[:4]
         poisson.set_threads(saved[4])
-        hierarchy.COARSE_DTYPE = saved[5]
+        level.COARSE_DTYPE = saved[5]
         multigrid.NU_FINE, mixed_mod.WARM = saved[7], saved[8]
         composite.ENABLED, hierarchy.PATCH = saved[9], saved[10]
         if saved[6] is not None:

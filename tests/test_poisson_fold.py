@@ -95,6 +95,7 @@ def test_deferred_lists_run_dense_first_and_change_no_bit(monkeypatch):
     dense kernels, the next one builds the lists; solves are bitwise those of eager lists."""
     from psf_gym.poisson import _threads
     from psf_gym.poisson import hierarchy as hierarchy_mod
+    from psf_gym.poisson import level as level_mod
     from psf_gym.poisson._extrap import build as build_ext
     from psf_gym.poisson._planes import Deferred
 
@@ -130,7 +131,7 @@ def test_deferred_lists_run_dense_first_and_change_no_bit(monkeypatch):
     # A one-cycle loose warm update applies each once: dense only, nothing built.
     poisson.solve(masks[1], 1.0 / n, tol=3e-3, initial=deferred[-1])
     assert isinstance(level1.ext, Deferred) and isinstance(level1.fold, Deferred)
-    monkeypatch.setattr(hierarchy_mod, "DENSE_FIRST", 0)
+    monkeypatch.setattr(level_mod, "DENSE_FIRST", 0)
     eager = run()
     for a, b in zip(deferred, eager, strict=True):
         np.testing.assert_array_equal(a.h, b.h)

@@ -364,14 +364,14 @@ def test_parallel_kernels_agree_with_serial():
 @pytest.mark.parametrize("forcing", ["const", "array"])
 def test_float32_coarse_levels_change_nothing_but_rounding(forcing, monkeypatch):
     """Coarse levels only carry corrections: float32 there gives the float64-coarse iteration."""
-    from psf_gym.poisson import hierarchy
+    from psf_gym.poisson import hierarchy, level
     from psf_gym.poisson._problem import validate
 
     free, s = scene(30)
     f = -1.0 if forcing == "const" else -1.0 - np.random.default_rng(1).random(free.shape)
     outs = {}
     for dt in (np.float32, np.float64):
-        monkeypatch.setattr(hierarchy, "COARSE_DTYPE", dt)
+        monkeypatch.setattr(level, "COARSE_DTYPE", dt)
         hier = hierarchy.Hierarchy(free.shape)  # fresh: the dtype is fixed at construction
         assert all(lev.x.dtype == dt for lev in hier._all[1:])
         outs[dt] = multigrid.solve_multigrid(validate(free, s, f, None, 1e-9, None), hier=hier)

@@ -32,6 +32,7 @@ import numpy as np
 from numba import njit, prange
 
 from psf_gym.poisson import _coarsen as co
+from psf_gym.poisson.level import set_lists
 
 
 @njit(cache=True, fastmath=False)
@@ -130,8 +131,6 @@ def patch_levels(levels: list, cells: np.ndarray) -> bool:
         False when a coarse level would become empty (the caller rebuilds instead); the
         levels are then partially patched and must be rebuilt.
     """
-    from psf_gym.poisson.hierarchy import set_lists
-
     src = np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 3)
     for l in range(1, len(levels)):
         if len(src) == 0:

@@ -45,7 +45,8 @@ from psf_gym.poisson import _stencil as st
 from psf_gym.poisson import _warm as wk
 from psf_gym.poisson._fold import fold_level
 from psf_gym.poisson._problem import Problem, bad_initial_error
-from psf_gym.poisson.hierarchy import FOLD_WEIGHT, PARALLEL_MIN_CELLS, Hierarchy
+from psf_gym.poisson.hierarchy import Hierarchy
+from psf_gym.poisson.level import FOLD_WEIGHT, PARALLEL_MIN_CELLS
 
 ENABLED = False
 """Whether warm starts with ``tol < local.MIN_TOL`` try the composite update (False: global

@@ -234,7 +234,7 @@ def _far_field(prob: Problem, hier: Hierarchy, boxes, omega: float) -> None:
     # previous solution (negligible against tol), so the full fine restriction pass is skipped.
     from psf_gym.poisson import _stencil as st
     from psf_gym.poisson._fold import fold_level
-    from psf_gym.poisson.hierarchy import FOLD_WEIGHT
+    from psf_gym.poisson.level import FOLD_WEIGHT
     from psf_gym.poisson.multigrid import NU_FINE, _correction_cycle
 
     fine, coarse = hier.levels[0], hier.levels[1]

@@ -37,7 +37,8 @@ from psf_gym.poisson._fold import fold_level
 from psf_gym.poisson._local_restrict import ChangedRestriction
 from psf_gym.poisson._problem import Problem, worse_than_none
 from psf_gym.poisson._threads import refresh as refresh_threads
-from psf_gym.poisson.hierarchy import FOLD_WEIGHT, Hierarchy
+from psf_gym.poisson.hierarchy import Hierarchy
+from psf_gym.poisson.level import FOLD_WEIGHT
 
 ENABLED = True
 """Use mixed precision for constant forcing (False: float64 cycles throughout, the baseline)."""

@@ -1,6 +1,6 @@
 """The finest multigrid level in the red-black split layout of :mod:`._split`.
 
-It mirrors what the cycles call on a natural-layout :class:`~.hierarchy.Level` (``sweep``,
+It mirrors what the cycles call on a natural-layout :class:`~.level.Level` (``sweep``,
 ``restrict_residual``, ``add_prolonged``, ``x``, ``load``/``store``), so :mod:`.multigrid`
 runs either one as level 0; the coarse levels stay in the natural layout.
 """
@@ -14,7 +14,7 @@ from psf_gym.poisson import _extrap as ex
 from psf_gym.poisson import _split as sp
 from psf_gym.poisson import _split_io as sio
 from psf_gym.poisson._fold import fold_level
-from psf_gym.poisson.hierarchy import FOLD_WEIGHT, PARALLEL_MIN_CELLS, Level
+from psf_gym.poisson.level import FOLD_WEIGHT, PARALLEL_MIN_CELLS, Level
 
 
 class SplitFine:

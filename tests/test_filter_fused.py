@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 
 from psf_gym.field import FieldQuery
 from psf_gym.filter import FilterStatus, SafetyFilter
+from psf_gym.filter import safety_filter as sf_mod
 from psf_gym.filter.margin import kinematic_bounds
 from psf_gym.geometry import Box, Sphere
 from psf_gym.grid import VoxelGrid
@@ -63,7 +64,7 @@ def _no_reference(monkeypatch):
     """Make the reference front end fail, so that a call proves it took the fused path."""
     def boom(*args, **kwargs):
         raise AssertionError("the reference path ran")
-    monkeypatch.setattr(SafetyFilter, "_front", boom)
+    monkeypatch.setattr(sf_mod, "reference_front", boom)
 
 
 def _qp_state(f):
@@ -169,8 +170,8 @@ def test_unsupported_calls_take_the_reference_path(scene, monkeypatch):
     q, v = states[0]
     f = SafetyFilter(robot, samples, dt=DT, clf_gain=2.0)
     calls = []
-    front = SafetyFilter._front
-    monkeypatch.setattr(SafetyFilter, "_front", lambda self, *a: calls.append(1) or front(self, *a))
+    front = sf_mod.reference_front
+    monkeypatch.setattr(sf_mod, "reference_front", lambda *a: calls.append(1) or front(*a))
     f.filter(q, v, _Proxy(psf))
     f.filter(q, v, psf, ee_target=robot.ee_position(q) + 0.1)
     assert len(calls) == 2
@@ -187,8 +188,8 @@ def test_wide_reach_boxes_fall_back_to_the_reference_path(scene, monkeypatch):
     ref = SafetyFilter(robot, samples, dt=1.0, alpha=1.0)
     b = ref.filter(q, v, psf, reference=True)
     calls = []
-    front = SafetyFilter._front
-    monkeypatch.setattr(SafetyFilter, "_front", lambda self, *a: calls.append(1) or front(self, *a))
+    front = sf_mod.reference_front
+    monkeypatch.setattr(sf_mod, "reference_front", lambda *a: calls.append(1) or front(*a))
     _same(fused.filter(q, v, psf), b)
     assert calls == [1]
 

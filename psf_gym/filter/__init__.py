@@ -3,7 +3,10 @@
 Constraint sources (:mod:`.constraints`, :mod:`.limits`, :mod:`.clf`) fill one QP
 (:mod:`.qp`) that a backend (:mod:`.solvers`: DAQP, OSQP) solves; :class:`SafetyFilter` runs
 the whole step and returns a :class:`FilterResult`. :mod:`.margin` derives the sampled-data
-margin that keeps h ≥ 0 over the whole control period, not only at its ends.
+margin that keeps h ≥ 0 over the whole control period, not only at its ends. The QP is built
+in one compiled call (:mod:`.fused`) or stage by stage (:mod:`.reference`); when it has no
+certified answer, :mod:`.escape` searches the full speed box and :mod:`.fallback` brakes or
+relaxes.
 """
 
 from psf_gym.filter.base import (

@@ -23,17 +23,11 @@ Fallbacks (``filter`` never raises on runtime data and never returns NaN):
 * NaN/inf in ``v_nominal``: it is replaced by zero and filtered (``nominal_valid`` False).
 * NaN/inf in ``q``: zero velocity, ``INVALID_STATE`` (no kinematics can be evaluated).
 * Non-finite field values: ``BRAKE``.
-* Infeasible QP or solver failure, ``fallback="auto"``: if no sample sees an approaching
-  obstacle (∂h/∂t ≥ 0 everywhere), ``BRAKE``: a kinematic arm at v = 0 keeps every point where
-  it is, so no h can decrease over the period — exactly safe, whereas any relaxed solution
-  violates some row. If an obstacle approaches, braking lets it run into a standing arm, so
-  the least-violating velocity of the slack-relaxed first-order QP (``RELAXED``: velocity and
-  joint limits hard over the full velocity box, the continuous-time CBF rows relaxed by one
-  common slack σ ≥ 0 with a large penalty; see ``_fallback``) is returned instead. It is not
-  certified for the sampled-data system; ``FilterResult.violation`` reports by how much its
-  certified rows are violated. ``"brake"``/``"relax"``
-  force one policy. A sample with h ≤ 0 needs no special case: its row asks for ḣ ≥ −αh ≥ 0
-  (recovery) and the QP, or the fallback above, handles it; ``FilterResult.unsafe`` flags it.
+* Infeasible QP or solver failure: braking, or with an approaching obstacle the
+  least-violating velocity of a slack-relaxed first-order QP (``fallback``: ``"auto"``,
+  ``"brake"``, ``"relax"``; :mod:`psf_gym.filter.fallback`). A sample with h ≤ 0 needs no
+  special case: its row asks for ḣ ≥ −αh ≥ 0 (recovery) and the QP, or the fallback above,
+  handles it; ``FilterResult.unsafe`` flags it.
 """
 
 from __future__ import annotations
@@ -44,22 +38,18 @@ import time
 import numpy as np
 
 from psf_gym.errors import InvalidInputError
-from psf_gym.filter.base import FilterContext, VariableLayout
+from psf_gym.filter.base import VariableLayout
 from psf_gym.filter.clf import EndEffectorCLF
 from psf_gym.filter.constraints import SampleCBF
 from psf_gym.filter.escape import VERIFY_TOL, escape
-from psf_gym.filter.fused import NOMINAL, NONFINITE, SOLVE, _prepare, outputs
+from psf_gym.filter.fallback import relaxed_fallback
+from psf_gym.filter.fused import NOMINAL, NONFINITE, SOLVE, outputs
 from psf_gym.filter.fused_step import FusedStep
 from psf_gym.filter.limits import JointPositionLimit, NominalSpeedBox, SpeedScale, VelocityLimit
-from psf_gym.filter.local_bounds import (
-    dhdt_lipschitz,
-    global_bounds,
-    local_field_bounds,
-    uses_local_bounds,
-)
-from psf_gym.filter.margin import joint_support, reach_all
+from psf_gym.filter.margin import joint_support
 from psf_gym.filter.params import FilterParams, validate
 from psf_gym.filter.qp import QPBuilder
+from psf_gym.filter.reference import reference_front
 from psf_gym.filter.result import FilterResult, FilterStatus
 from psf_gym.filter.solvers import SolveStatus, make_solver
 
@@ -174,17 +164,6 @@ class SafetyFilter:
         self._fused = FusedStep(self)
 
     # ------------------------------------------------------------------ helpers
-    def _bounds(self, psf, pos, jac):
-        """(M_h, L_h, L_t): per-sample local bounds (M,) over the reach of one hold period
-        when the field exposes its coefficients and no override is given, else scalars."""
-        p = self.params
-        if uses_local_bounds(p, psf):
-            reach = self._reach  # |y(τ) − y(0)| ≤ dt·Σ_j d̄_j v_max,j [m]
-            reach_all(jac, self.cbf.support, self._v_max, p.dt, reach)
-            grad, hess = local_field_bounds(psf, pos, reach)
-            return hess, grad, dhdt_lipschitz(p, psf)
-        return global_bounds(p, psf)
-
     def _result(self, v, status, h_all, margin, qp_time, t0, nominal_valid, clf_slack=0.0,
                 violation=0.0) -> FilterResult:
         """Fresh result arrays in the caller's sample order (``h_all`` may be a buffer)."""
@@ -210,46 +189,6 @@ class SafetyFilter:
         if self.cbf.certify(ctx, qp, self._rows.start, out.x, self._margin, v) > VERIFY_TOL:
             return None
         return v
-
-    def _fallback(self, ctx, v_nom, approaching: bool):
-        """(v, status, solver time, clf slack) after an infeasible or failed QP.
-
-        With an approaching obstacle the relaxed QP is the paper's continuous-time
-        MC-CBF-QP (rows ∇hᵀJv + ∂h/∂t ≥ −αh, no sampled-data margin) over the full velocity
-        box, every row relaxed by one common slack σ: the velocity that best outruns the
-        obstacle to first order. No certified velocity exists at this point, and a
-        least-violation measured with the margin (which grows ~quadratically with the
-        speed) prefers slow motion exactly when an obstacle closing in needs speed: in the
-        moving-obstacle suite that choice let the arm be cornered (2 of 144 episodes
-        collided, 29% of the steps relaxed); this one got out of the way (0 of 24 on the
-        same seeds, 14% relaxed; see ``benchmarks/safety_suite.py``).
-        """
-        mode = self.params.fallback
-        if mode == "brake" or (mode == "auto" and not approaching):
-            return self._zeros.copy(), FilterStatus.BRAKE, 0.0, 0.0
-        rows = self.relaxed.rows_of(self.cbf)
-        box = self._box
-        if approaching and box is not None:
-            floor = box.fraction
-            box.set_floor(1.0)
-            try:
-                qp = self.relaxed.build(ctx, v_nom)
-            finally:
-                box.set_floor(floor)
-            qp.A[rows, qp.layout.s] = 0.0  # first-order rows: no margin, s free in [0, 1]
-        else:
-            qp = self.relaxed.build(ctx, v_nom)
-            self.cbf.use_secant(qp, rows.start)
-        out = self.relaxed_solver.solve(qp)
-        lay = self.relaxed.layout
-        if out.status is SolveStatus.OPTIMAL and math.isfinite(sum(out.x.tolist())):
-            x = out.x
-            hard = max(float(np.max(qp.lo - x)), float(np.max(x - qp.hi)))
-            if hard <= VERIFY_TOL:
-                v = np.minimum(np.maximum(x[:lay.n], qp.lo[:lay.n]), qp.hi[:lay.n])
-                d = float(x[lay.delta]) if lay.clf else 0.0
-                return v, FilterStatus.RELAXED, out.time, d
-        return self._zeros.copy(), FilterStatus.BRAKE, out.time, 0.0
 
     # ------------------------------------------------------------------ main entry
     def filter(self, q, v_nominal, psf, t: float | None = None, ee_target=None, *,
@@ -300,7 +239,8 @@ class SafetyFilter:
             if outcome == SOLVE:  # the context is built only if the fused finish fails
                 return self._solve(None, v_nom, approaching, h_all, t0, nominal_valid, q)
         if not was_fused:  # not fusable, or a case the kernel leaves out (UNSUPPORTED)
-            outcome, approaching, h_all, ctx = self._front(q, v_nom, psf, stale, ee_target)
+            outcome, approaching, h_all, ctx = reference_front(self, q, v_nom, psf, stale,
+                                                               ee_target)
         if outcome == NONFINITE:
             return self._result(self._zeros.copy(), FilterStatus.BRAKE,
                                 np.nan_to_num(h_all, nan=-math.inf), None, 0.0, t0, nominal_valid)
@@ -308,32 +248,6 @@ class SafetyFilter:
             return self._result(v_nom.copy(), FilterStatus.NOMINAL, h_all, self._margin, 0.0, t0,
                                 nominal_valid)
         return self._solve(ctx, v_nom, approaching, h_all, t0, nominal_valid)
-
-    def _front(self, q, v_nom, psf, stale, ee_target):
-        """The reference path up to the QP: (outcome, approaching, h (N,), ctx or None)."""
-        pos, jac = self.robot.kinematics(q, self._kin_samples)
-        fq = psf.query(pos)
-        b = self._block
-        h_all = fq.value
-        h, dhdt = self._h, self._dhdt
-        finite, approaching = _prepare(h_all, fq.gradient, fq.dhdt, b.start, b.stop, self._mode,
-                                       stale, h, dhdt)
-        if not finite:
-            return NONFINITE, approaching, h_all, None
-        grad, jac = fq.gradient[b], jac[b]
-        if self.params.level > 0.0:
-            h -= self.params.level
-        hess, gbound, lip = self._bounds(psf, pos[b], jac)
-        ee = (None, None, None)
-        if self.clf is not None and ee_target is not None:
-            ee = (self.robot.ee_position(q), self.robot.ee_jacobian(q),
-                  np.asarray(ee_target, dtype=np.float64).reshape(3))
-        ctx = FilterContext(q, h, grad, dhdt, jac, hess, gbound, lip, *ee, v_nom)
-        qp = self.builder.build(ctx, v_nom)
-        if self.cbf.verify(ctx, qp, self._rows.start, self.builder.lift(v_nom),
-                           self._margin) <= 0.0:
-            return NOMINAL, approaching, h_all, ctx
-        return SOLVE, approaching, h_all, ctx
 
     def _solve(self, ctx, v_nom, approaching, h_all, t0, nominal_valid,
                q=None) -> FilterResult:
@@ -370,6 +284,6 @@ class SafetyFilter:
             d = float(out.x[lay.delta]) if lay.clf else 0.0
             return self._result(v, FilterStatus.SOLVED, h_all, margin, qp_time, t0,
                                 nominal_valid, d)
-        v, status, t_fb, d = self._fallback(ctx, v_nom, approaching)
+        v, status, t_fb, d = relaxed_fallback(self, ctx, v_nom, approaching)
         viol = cbf.verify(ctx, qp, r0, builder.lift(v, d), margin)
         return self._result(v, status, h_all, margin, qp_time + t_fb, t0, nominal_valid, d, viol)

@@ -297,15 +297,8 @@ class FR3ReachEnv(gym.Env):
         pts = np.concatenate([d.geom_xpos[self._key_geoms], ee[None]], axis=0)
         gids = self._dist.obstacles
         o = self._scene.obstacles
-        if o.moving or o.arm is not None:
-            # Finite difference of the obstacles' poses over 1 ms: the measured obstacle
-            # velocity, not knowledge of the future path.
-            mpos, mrate = self._motion.evaluate(np.array([d.time + 1e-3]))
-            self._motion.apply(self._probe, ix, mpos[0], mrate[0])
-            mujoco.mj_kinematics(m, self._probe)
-            vel = (self._probe.geom_xpos[gids] - d.geom_xpos[gids]) / 1e-3
-        else:
-            vel = np.zeros((gids.size, 3))
+        vel = (osim.measured_velocities(m, d, self._probe, ix, self._motion, gids)
+               if o.moving or o.arm is not None else np.zeros((gids.size, 3)))
         feats = ob.obstacle_features(pts, d.geom_xpos, d.geom_xmat, m.geom_size, m.geom_type,
                                      m.geom_aabb, gids, vel)
         out = self._obs_buf

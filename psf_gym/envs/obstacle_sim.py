@@ -165,3 +165,22 @@ def geom_shapes(model: mujoco.MjModel, data: mujoco.MjData, geoms) -> list:
 _BOX, _SPHERE, _CAPSULE, _MESH = (int(mujoco.mjtGeom.mjGEOM_BOX), int(mujoco.mjtGeom.mjGEOM_SPHERE),
                                   int(mujoco.mjtGeom.mjGEOM_CAPSULE),
                                   int(mujoco.mjtGeom.mjGEOM_MESH))
+
+
+MEASURE_DT = 1e-3
+"""Time step [s] of :func:`measured_velocities`' finite difference."""
+
+
+def measured_velocities(model: mujoco.MjModel, data: mujoco.MjData, probe: mujoco.MjData,
+                        index: scene.SceneIndex, motion: MotionTable,
+                        geoms: np.ndarray) -> np.ndarray:
+    """Velocities (K, 3) [m/s] of the centres of ``geoms`` (K,), as a sensor would measure them.
+
+    A forward difference of the obstacles' poses over :data:`MEASURE_DT`, posed in ``probe``
+    (``data`` is left untouched): the measured obstacle velocity, not knowledge of the
+    future path beyond that instant.
+    """
+    pos, rate = motion.evaluate(np.array([data.time + MEASURE_DT]))
+    motion.apply(probe, index, pos[0], rate[0])
+    mujoco.mj_kinematics(model, probe)
+    return (probe.geom_xpos[geoms] - data.geom_xpos[geoms]) / MEASURE_DT

@@ -16,9 +16,10 @@ and at 50³ and at ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3). Me
 of a rollout (and the total's 95th percentile and maximum, the tail a fixed control rate
 must absorb); the 100³ rows at ε = 0.1 run three rollouts each, round-robin, so that load drift
 (and the solver's load-dependent thread count) hits them alike. Then the field stage alone
-at 100³ (interior grading + ∂h/∂t, what runs around the solve) against the previous
-implementation (raster-sweep layers into fresh arrays, a copying ``update`` and the ∂h/∂t
-samples it computed).
+at 100³ (interior grading + ∂h/∂t, what runs around the solve) on two successive free sets
+of the moving scene, against session 10's (full labels fused with the fill, no labels kept)
+and the previous implementation (raster-sweep layers into fresh arrays, a copying ``update``
+and the ∂h/∂t samples it computed).
 
 Run: ``python benchmarks/bench_wrapper.py [--steps N] [--quick]``.
 """
@@ -44,6 +45,7 @@ from psf_gym.interior import (
     extend_interior,
     extend_interior_into,
 )
+from psf_gym.layer_labels import LayerLabels
 from psf_gym.poisson import _shell, local, mixed, multigrid, solve
 from psf_gym.wrappers import PSFSafetyWrapper
 from psf_gym.wrappers.psf_safety import WARM_TOL
@@ -218,41 +220,59 @@ def _previous_layers(free, layers, label):
 
 
 def field_stage(repeats: int) -> dict:
-    """Interior grading + ∂h/∂t at 100³ on a dynamic-scene free set: ours vs previous."""
+    """Interior grading + ∂h/∂t at 100³ on two successive dynamic-scene free sets (each call
+    switches to the other: one step's change): ours (labels kept and updated in the box
+    around the change, :class:`psf_gym.layer_labels.LayerLabels`) vs session 10's (the full
+    labels, fused slab by slab with the fill) vs the previous implementation."""
     env = PSFSafetyWrapper(gym.make(DYNAMIC), resolution=0.02)
     env.reset(seed=0)
-    free = env.pipeline.free.copy()
+    masks = []
+    for _ in range(2):
+        env.step(np.zeros(7, dtype=np.float32))
+        masks.append(env.pipeline.free.copy())
     grid = env.grid
     env.close()
-    h = solve(free, grid.spacing).h
-    psf = SafetyFunction(grid, extend_interior(h, free))
-    clock = [0.0]
-    produce = partial(extend_interior_into, h, free, INTERIOR_LAYERS)
+    sols = [solve(free, grid.spacing).h for free in masks]
+    psf = SafetyFunction(grid, extend_interior(sols[0], masks[0]))
+    clock, labels, calls = [0.0], LayerLabels(), {"ours": 0, "session10": 0, "previous": 0}
+    labels.labels(masks[0], INTERIOR_LAYERS + 1)
 
-    def ours() -> None:
+    def switch(name: str) -> int:  # each case alternates between the two masks
+        calls[name] += 1
         clock[0] += 0.01
-        psf.advance(clock[0], produce)  # what PSFPipeline runs on a warm build
+        return calls[name] % 2
+
+    def advance(kept: LayerLabels | None) -> None:
+        n = switch("ours" if kept is not None else "session10")
+        # what PSFPipeline runs on a warm build
+        psf.advance(clock[0], partial(extend_interior_into, sols[n], masks[n], INTERIOR_LAYERS,
+                                      labels=kept))
 
     def previous() -> None:
+        n = switch("previous")
+        free, h = masks[n], sols[n]
         label = np.empty(grid.shape, dtype=np.int16)
         _previous_layers(free, INTERIOR_LAYERS, label)
         out = np.empty_like(h)
         slope = max(float(_first_free_mean(h, free.view(np.uint8))), 0.0)
         _fill(h, label, slope, INTERIOR_LAYERS, out)
-        clock[0] += 0.01
         psf.update(out, clock[0])
         psf.dhdt_field  # noqa: B018 (the ∂h/∂t samples, which the session-3 update computed)
 
-    times: dict[str, list[float]] = {"ours": [], "previous": []}
-    for fn in (ours, previous):
+    cases = {"ours": partial(advance, labels), "session10": partial(advance, None),
+             "previous": previous}
+    times: dict[str, list[float]] = {k: [] for k in cases}
+    for fn in cases.values():
         fn()
-    for _ in range(repeats):  # interleaved: both see the same machine load
-        for name, fn in (("ours", ours), ("previous", previous)):
+    for _ in range(repeats):  # interleaved: all see the same machine load
+        for name, fn in cases.items():
             t0 = time.perf_counter()
             fn()
             times[name].append(time.perf_counter() - t0)
+    assert labels.last_update == "box"
     res = {k: float(np.median(v)) * 1e3 for k, v in times.items()}
     res["ratio_previous_vs_ours"] = res["previous"] / res["ours"]
+    res["ratio_session10_vs_ours"] = res["session10"] / res["ours"]
     return res
 
 
@@ -298,8 +318,10 @@ def main(quick: bool = False, steps: int | None = None) -> dict:
     # The default-tolerance row under the name earlier reports used.
     figures["dynamic_100_eps0.1"] = figures[f"dynamic_100_eps0.1_tol{WARM_TOL:g}"]
     f = figures["field_stage_100"]
-    print(f"field stage at 100³ (interior + dh/dt): ours {f['ours']:.2f} ms, previous "
-          f"{f['previous']:.2f} ms, ratio {f['ratio_previous_vs_ours']:.2f}x")
+    print(f"field stage at 100³ (interior + dh/dt, one step's mask change): ours "
+          f"{f['ours']:.2f} ms, session 10's (full labels) {f['session10']:.2f} ms "
+          f"({f['ratio_session10_vs_ours']:.2f}x), previous {f['previous']:.2f} ms "
+          f"({f['ratio_previous_vs_ours']:.2f}x)")
     return figures
 
 

@@ -28,92 +28,11 @@ import numba as nb
 import numpy as np
 
 from psf_gym.errors import InvalidParameterError
+from psf_gym.layer_labels import LayerLabels, _layers, _layers_x, _layers_yz
 from psf_gym.poisson._threads import kernel_threads
 
 #: Occupied layers [cells] that get a negative value; deeper cells keep the last one.
 INTERIOR_LAYERS = 8
-
-
-_X_BLOCKS = 4
-"""Blocks of j rows that the x pass of :func:`_layers` runs in parallel (each walks all of i)."""
-
-
-@nb.njit(parallel=True, cache=True, boundscheck=False)
-def _layers_x(free, cap, label):
-    """Labels before the y and z passes of :func:`_layers`: init and the x pass."""
-    nx, ny, nz = free.shape
-    c, one, zero = np.int16(cap), np.int16(1), np.int16(0)
-    for i in nb.prange(nx):
-        for j in range(ny):
-            for k in range(nz):
-                label[i, j, k] = zero if free[i, j, k] else c
-    for b in nb.prange(_X_BLOCKS):
-        j0, j1 = b * ny // _X_BLOCKS, (b + 1) * ny // _X_BLOCKS
-        for i in range(1, nx):
-            for j in range(j0, j1):
-                for k in range(nz):
-                    label[i, j, k] = min(label[i, j, k], np.int16(label[i - 1, j, k] + one))
-        for i in range(nx - 2, -1, -1):
-            for j in range(j0, j1):
-                for k in range(nz):
-                    label[i, j, k] = min(label[i, j, k], np.int16(label[i + 1, j, k] + one))
-
-
-@nb.njit(inline="always")
-def _layers_yz(label, i, run):
-    # The y and z passes of slab i (``run``: an (nz,) int16 buffer).
-    ny, nz = label.shape[1], label.shape[2]
-    one = np.int16(1)
-    # y: the running minimum is carried in a separate row buffer; reading it back from the
-    # row just written kept the loop scalar (7.6x slower, this pass alone at 100³).
-    for k in range(nz):
-        run[k] = label[i, 0, k]
-    for j in range(1, ny):
-        cur = label[i, j]
-        for k in range(nz):
-            v = min(cur[k], np.int16(run[k] + one))
-            run[k] = v
-            cur[k] = v
-    for k in range(nz):
-        run[k] = label[i, ny - 1, k]
-    for j in range(ny - 2, -1, -1):
-        cur = label[i, j]
-        for k in range(nz):
-            v = min(cur[k], np.int16(run[k] + one))
-            run[k] = v
-            cur[k] = v
-    for k in range(1, nz):
-        for j in range(ny):
-            label[i, j, k] = min(label[i, j, k], np.int16(label[i, j, k - 1] + one))
-    for k in range(nz - 2, -1, -1):
-        for j in range(ny):
-            label[i, j, k] = min(label[i, j, k], np.int16(label[i, j, k + 1] + one))
-
-
-@nb.njit(parallel=True, cache=True, boundscheck=False)
-def _layers_slabs(label):
-    for i in nb.prange(label.shape[0]):
-        _layers_yz(label, i, np.empty(label.shape[2], dtype=np.int16))
-
-
-def _layers(free, cap, label):
-    """6-connected (city-block) distance of each occupied cell to the free set, capped at
-    ``cap``; 0 on free cells (``label``: int16).
-
-    The L1 metric is separable: the exact capped transform is three 1-D min-plus passes with
-    the kernel |δ|, each a forward and a backward sweep of ``d = min(d, d_prev + 1)``. The x
-    pass (:func:`_layers_x`) runs along i over contiguous blocks of rows (SIMD loops, no
-    branch), the :data:`_X_BLOCKS` blocks of j in parallel; the y and z passes stay inside
-    one i-slab, slabs in parallel; the y pass carries its running row in a buffer (SIMD), and
-    the z sweep follows the contiguous axis, so it walks k outermost and the ny rows of a
-    slab are independent chains. Same labels as two raster sweeps over the
-    half-neighbourhoods, which branched on every cell (1.9x slower at 100³, the pass alone,
-    warm cache). Capping inside the passes is exact: a minimum below ``cap`` is reached
-    through terms that are all below ``cap``. Integer minima: the labels do not depend on
-    the thread count.
-    """
-    _layers_x(free, cap, label)
-    _layers_slabs(label)
 
 
 @nb.njit(inline="always")
@@ -192,10 +111,27 @@ def _fill(h, label, slope, layers, out):
 
 
 @nb.njit(parallel=True, cache=True, boundscheck=False)
+def _fill_counting(h, label, slope, layers, out):
+    """:func:`_fill` from complete labels; returns the non-finite count of ``out``."""
+    nx = h.shape[0]
+    bads = np.zeros(nx, dtype=np.int64)
+    for i in nb.prange(nx):
+        lf, hf, of = label[i].ravel(), h[i].ravel(), out[i].ravel()
+        bad = 0
+        for c in range(lf.shape[0]):
+            v = _fill_value(hf[c], lf[c], slope, layers)
+            of[c] = v
+            bad += not math.isfinite(v)
+        bads[i] = bad
+    return bads.sum()
+
+
+@nb.njit(parallel=True, cache=True, boundscheck=False)
 def _layers_fill(label, h, layers, slope, out):
     """The y and z label passes of each slab, then its fill while the slab's labels are in
-    cache (after :func:`_layers_x`); returns the non-finite count of ``out``. Same values as
-    :func:`_layers` and :func:`_fill` in two passes."""
+    cache (after :func:`~psf_gym.layer_labels._layers_x`); returns the non-finite count of
+    ``out``. Same values as :func:`~psf_gym.layer_labels._layers` and :func:`_fill` in two
+    passes."""
     nx = h.shape[0]
     bads = np.zeros(nx, dtype=np.int64)
     for i in nb.prange(nx):
@@ -216,7 +152,8 @@ def _check_layers(layers) -> None:
 
 
 def extend_interior(h: np.ndarray, free: np.ndarray, layers: int = INTERIOR_LAYERS,
-                    out: np.ndarray | None = None) -> np.ndarray:
+                    out: np.ndarray | None = None,
+                    labels: LayerLabels | None = None) -> np.ndarray:
     """h on free cells, ``−min(k, layers)·g`` on the k-th occupied layer (see the module).
 
     Args:
@@ -224,6 +161,9 @@ def extend_interior(h: np.ndarray, free: np.ndarray, layers: int = INTERIOR_LAYE
         free: (nx, ny, nz) bool, the free cells of that solve.
         layers: Number of graded occupied layers, 1..100.
         out: Optional (nx, ny, nz) C-contiguous float64 array to write into (not ``h``).
+        labels: Optional :class:`~psf_gym.layer_labels.LayerLabels` of the previous masks:
+            the labels are then updated around the cells where ``free`` changed (same
+            values) and kept for the next call.
 
     Returns:
         ``out`` (or a new array): equal to ``h`` where ``free``, ≤ 0 elsewhere.
@@ -243,18 +183,25 @@ def extend_interior(h: np.ndarray, free: np.ndarray, layers: int = INTERIOR_LAYE
         raise InvalidParameterError(
             f"out must be a writeable C-contiguous float64 array of shape {h.shape} that does "
             "not overlap h")
-    label = np.empty(h.shape, dtype=np.int16)
     # All cores only while the machine is otherwise idle (see psf_gym.poisson._threads).
     with kernel_threads():
         slope = float(_first_free_mean(h, free.view(np.uint8)))
-        _layers(free, int(layers) + 1, label)
+        if labels is None:
+            label = np.empty(h.shape, dtype=np.int16)
+            _layers(free, int(layers) + 1, label)
+        else:
+            label = labels.labels(free, int(layers) + 1)
         _fill(h, label, max(slope, 0.0), int(layers), out)
     return out
 
 
-def extend_interior_into(h: np.ndarray, free: np.ndarray, layers: int, out: np.ndarray) -> int:
-    """:func:`extend_interior` into ``out``, the labels' last passes and the fill fused slab
-    by slab (bitwise the same); returns the number of non-finite values written.
+def extend_interior_into(h: np.ndarray, free: np.ndarray, layers: int, out: np.ndarray,
+                         labels: LayerLabels | None = None) -> int:
+    """:func:`extend_interior` into ``out`` (bitwise the same); returns the number of
+    non-finite values written. Without ``labels`` the labels' last passes and the fill run
+    fused slab by slab; with them (:class:`~psf_gym.layer_labels.LayerLabels`, as in
+    :func:`extend_interior`) only the labels around the changed cells are recomputed and the
+    fill is one pass.
 
     The producer that :meth:`psf_gym.field.SafetyFunction.advance` takes (bind ``h``,
     ``free`` and ``layers`` first): the field's new samples are written once, in place.
@@ -264,6 +211,7 @@ def extend_interior_into(h: np.ndarray, free: np.ndarray, layers: int, out: np.n
         free: (nx, ny, nz) bool, the free cells of that solve.
         layers: Number of graded occupied layers, 1..100.
         out: (nx, ny, nz) float64 C-contiguous output (not ``h``).
+        labels: Optional :class:`~psf_gym.layer_labels.LayerLabels` of the previous masks.
     """
     _check_layers(layers)
     h = np.ascontiguousarray(h, dtype=np.float64)
@@ -271,8 +219,11 @@ def extend_interior_into(h: np.ndarray, free: np.ndarray, layers: int, out: np.n
     for name, a in (("free", free), ("out", out)):
         if a.shape != h.shape:
             raise InvalidParameterError(f"{name} has shape {a.shape}, h has shape {h.shape}")
-    label = np.empty(h.shape, dtype=np.int16)
     with kernel_threads():
         slope = max(float(_first_free_mean(h, free.view(np.uint8))), 0.0)
+        if labels is not None:
+            label = labels.labels(free, int(layers) + 1)
+            return int(_fill_counting(h, label, slope, int(layers), out))
+        label = np.empty(h.shape, dtype=np.int16)
         _layers_x(free, int(layers) + 1, label)
         return int(_layers_fill(label, h, int(layers), slope, out))

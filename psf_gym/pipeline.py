@@ -34,6 +34,7 @@ from psf_gym.errors import EmptyFreeSpaceError, InvalidParameterError, UnknownOp
 from psf_gym.field import SafetyFunction
 from psf_gym.grid import VoxelGrid
 from psf_gym.interior import extend_interior, extend_interior_into
+from psf_gym.layer_labels import LayerLabels
 from psf_gym.poisson import solve
 from psf_gym.shape_cache import ShapeCache
 
@@ -153,6 +154,7 @@ class PSFPipeline:
         self.skip_unchanged = bool(skip_unchanged)
         self._border_mask: dict[float, np.ndarray] = {}
         self._shapes = ShapeCache()
+        self._labels = LayerLabels()  # the interior's labels, updated where the mask changes
 
     @property
     def radius(self) -> float:
@@ -237,12 +239,13 @@ class PSFPipeline:
             # The extension written straight into the field's new samples (∂h/∂t needs no
             # pass: the field keeps the previous samples); the solver's own h stays the
             # next warm start.
-            self.psf.advance(t, partial(extend_interior_into, res.h, free, self.interior_layers))
+            self.psf.advance(t, partial(extend_interior_into, res.h, free, self.interior_layers,
+                                        labels=self._labels))
         elif warm:
             self.psf.update(res.h, t)  # (a copy: res.h is the next warm start)
         else:
-            h = extend_interior(res.h, free, self.interior_layers) if self.interior_layers \
-                else res.h
+            h = (extend_interior(res.h, free, self.interior_layers, labels=self._labels)
+                 if self.interior_layers else res.h)
             self.psf = SafetyFunction(self.grid, h, t=t)
         self.free = free
         t4 = time.perf_counter()
@@ -258,4 +261,5 @@ class PSFPipeline:
         self.free = None
         self._solution = self._result = None
         self._shapes.reset()
+        self._labels.reset()
         self._met_tol, self._residual = float("inf"), float("nan")

@@ -80,7 +80,7 @@ def test_pipeline_rejects_bad_layer_counts():
 def test_layers_are_the_capped_city_block_distance(seed, layers):
     from scipy import ndimage
 
-    from psf_gym.interior import _layers
+    from psf_gym.layer_labels import _layers
 
     rng = np.random.default_rng(seed)
     shape = tuple(int(v) for v in rng.integers(1, 14, 3))

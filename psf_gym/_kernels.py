@@ -117,25 +117,54 @@ def _sd_cylinder(prm, x, y, z):
 
 
 @nb.njit(cache=True)
-def _sd_mesh(prm, x, y, z):
+def _mesh_plane_max(prm, x, y, z):
+    # (largest plane value n.x + d, its face): the signed distance inside, a lower bound on
+    # it outside (the hull lies behind every face plane).
     nf = int(prm[0])
-    best_plane = -1e300
+    best_plane, face = -1e300, 0
     for f in range(nf):
         o = 1 + 4 * f
         val = prm[o] * x + prm[o + 1] * y + prm[o + 2] * z + prm[o + 3]
-        best_plane = max(best_plane, val)
+        if val > best_plane:
+            best_plane, face = val, f
+    return best_plane, face
+
+
+@nb.njit(cache=True)
+def _sd_mesh(prm, x, y, z):
+    best_plane = _mesh_plane_max(prm, x, y, z)[0]
     if best_plane <= 0.0:
         return best_plane
+    return _mesh_outside(prm, x, y, z)
+
+
+@nb.njit(inline="always")
+def _tri_dist2_of(prm, t0, f, x, y, z):
+    t = t0 + 9 * f
+    return _tri_dist2(x, y, z, prm[t], prm[t + 1], prm[t + 2], prm[t + 3], prm[t + 4],
+                      prm[t + 5], prm[t + 6], prm[t + 7], prm[t + 8])
+
+
+@nb.njit(cache=True)
+def _mesh_outside(prm, x, y, z, enough2=-1.0, first=-1):
     # Outside: the closest hull point lies on a face whose plane the point is in front of.
-    best = 1e300
+    # With ``enough2`` > 0 the scan stops at the first triangle within sqrt(enough2) and
+    # returns that triangle's distance (an upper bound, below sqrt(enough2)); triangle
+    # ``first`` (the face of the largest plane value: most often the one) is tried first.
+    nf = int(prm[0])
     t0 = 1 + 4 * nf
+    best = 1e300
+    if first >= 0:
+        best = _tri_dist2_of(prm, t0, first, x, y, z)
+        if best <= enough2:
+            return math.sqrt(best)
     for f in range(nf):
         o = 1 + 4 * f
-        if prm[o] * x + prm[o + 1] * y + prm[o + 2] * z + prm[o + 3] <= 0.0:
+        if f == first or prm[o] * x + prm[o + 1] * y + prm[o + 2] * z + prm[o + 3] <= 0.0:
             continue
-        t = t0 + 9 * f
-        d2 = _tri_dist2(x, y, z, prm[t], prm[t + 1], prm[t + 2], prm[t + 3], prm[t + 4],
-                        prm[t + 5], prm[t + 6], prm[t + 7], prm[t + 8])
+        d2 = _tri_dist2_of(prm, t0, f, x, y, z)
+        if d2 <= enough2:
+            return math.sqrt(d2)
         best = min(best, d2)
     return math.sqrt(best)
 
@@ -180,8 +209,9 @@ def _trace(kind, p, x, y, z0, dz, k, k_end, direction, inflate, inv_spacing):
     """First k from ``k`` towards ``k_end`` (exclusive) with sd <= inflate, or ``k_end``.
 
     Sphere tracing: the signed distance is 1-Lipschitz, so a cell at ``d > 0`` above
-    ``inflate`` rules out every cell closer than ``d`` along the row. ``_GUARD`` [m] keeps
-    the skipped cells strictly on the same side despite rounding.
+    ``inflate`` rules out every cell closer than ``d`` along the row (for a mesh, ``d`` may be
+    the plane lower bound of :func:`_mesh_plane_max`, which is 1-Lipschitz as well).
+    ``_GUARD`` [m] keeps the skipped cells strictly on the same side despite rounding.
     """
     while k != k_end:
         z = z0 + k * dz
@@ -194,7 +224,14 @@ def _trace(kind, p, x, y, z0, dz, k, k_end, direction, inflate, inv_spacing):
         elif kind == CYLINDER:
             d = _sd_cylinder(p, x, y, z)
         else:
-            d = _sd_mesh(p, x, y, z)
+            # The plane bound first: where it is above ``inflate`` the cell is outside and
+            # the bound (<= sd, 1-Lipschitz too) sets the skip; the exact distance, whose
+            # triangle tests are most of a mesh's cost, is only taken near the surface.
+            d, face = _mesh_plane_max(p, x, y, z)
+            if 0.0 < d <= inflate + _GUARD:  # (the guard: rounding cannot flip a decision)
+                # Any triangle within the inflation decides the cell: stop there. (Squared,
+                # with a relative 1e-12 to spare, so that its root is surely <= inflate.)
+                d = _mesh_outside(p, x, y, z, inflate * inflate * (1.0 - 1e-12), face)
         d -= inflate
         if d <= 0.0:
             return k

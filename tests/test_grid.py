@@ -142,3 +142,40 @@ def test_rasterize_bad_input():
         grid.rasterize_points([[0, np.inf, 0]])
     with pytest.raises(GridError, match="grid shape"):
         grid.check_array("h", np.zeros((10, 10, 9)))
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([0.0, 0.02, 0.07, 0.15, 0.3]))
+def test_many_faced_meshes_rasterize_as_their_exact_distance(seed, inflate):
+    """Hulls of hundreds of faces (as the UR5e obstacle arm's): the trace skips by the plane
+    bound and stops at the first triangle within the inflation, yet the occupancy is the
+    exact signed distance's cell for cell."""
+    rng = np.random.default_rng(seed)
+    grid = VoxelGrid((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (40, 40, 40))
+    shapes = []
+    for _ in range(2):
+        d = rng.normal(size=(int(rng.integers(60, 250)), 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        axes = rng.uniform(0.03, 0.25, 3)  # elongated ellipsoids, like links
+        rot = Rotation.random(random_state=rng.integers(2**31)).as_matrix()
+        shapes.append(ConvexMesh(rng.uniform(0.3, 0.7, 3) + (d * axes) @ rot.T))
+    assert max(int(s._kernel_data[1][0]) for s in shapes) > 100
+    np.testing.assert_array_equal(grid.rasterize(shapes, inflate), _brute(grid, shapes, inflate))
+
+
+def test_mesh_distance_scan_stops_only_within_its_bound():
+    from psf_gym import _kernels as K
+
+    rng = np.random.default_rng(4)
+    mesh = ConvexMesh(rng.normal(size=(80, 3)) * 0.1)
+    prm = mesh._kernel_data[1]
+    for p in rng.normal(size=(300, 3)) * 0.3:
+        plane, face = K._mesh_plane_max(prm, *p)
+        if plane <= 0.0:
+            continue
+        exact = K._mesh_outside(prm, *p)
+        assert plane <= exact + 1e-12  # the plane value bounds the distance from below
+        for bound in (0.5 * exact, exact, 1.5 * exact):
+            got = K._mesh_outside(prm, *p, bound * bound, face)
+            # stopped early only at a triangle within the bound; else the exact distance
+            assert got == exact if got > bound else exact <= got <= bound

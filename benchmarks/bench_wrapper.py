@@ -12,7 +12,9 @@ start (a float64 base with float32 corrections instead of the float32 loose upda
 ``psf_gym.poisson.mixed.solve_loose``: ``mixed.LOOSE = False``), with session 6's (the
 windowed update of ``psf_gym.poisson.local`` switched on, the shell relaxation at radius 6,
 10 passes, ω 1.4), with session 5's (windows, no shell: ``multigrid.SHELL = False``),
-and at 50³ and at ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3). Medians over the steps
+and at 50³ and at ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3), and with the UR5e
+obstacle arm (seven mesh hulls rasterized per step; only where robosuite's assets are
+installed, e.g. ``.venv-robosuite/bin/python benchmarks/bench_wrapper.py``). Medians over the steps
 of a rollout (and the total's 95th percentile and maximum, the tail a fixed control rate
 must absorb); the 100³ rows at ε = 0.1 run three rollouts each, round-robin, so that load drift
 (and the solver's load-dependent thread count) hits them alike. Then the field stage alone
@@ -38,6 +40,7 @@ import numpy as np
 import psf_gym.envs  # noqa: F401
 from psf_gym.envs import ENV_IDS
 from psf_gym.field import SafetyFunction
+from psf_gym.integrations.robosuite._compat import RobosuiteUnavailableError
 from psf_gym.interior import (
     INTERIOR_LAYERS,
     _fill,
@@ -121,11 +124,12 @@ float64 base with a float32 correction), session 6's, session 5's (no shell)."""
 
 
 def _dynamic_rows(resolution: float, eps: float, steps: int, warm_tol: float,
-                  error_checks: int) -> tuple[list[dict], list[float], int, int]:
+                  error_checks: int, env_kwargs: dict | None = None
+                  ) -> tuple[list[dict], list[float], int, int]:
     """Per-step stage times [ms] of one filtered rollout (held-still robot, seed 0), the
     errors of the warm h against a tight solve, the grid size and the movable samples."""
-    env = PSFSafetyWrapper(gym.make(DYNAMIC), resolution=resolution, eps=eps,
-                           warm_tol=warm_tol)
+    env = PSFSafetyWrapper(gym.make(DYNAMIC, **(env_kwargs or {})), resolution=resolution,
+                           eps=eps, warm_tol=warm_tol)
     env.reset(seed=0)
     rows, errors = [], []
     for n, a in enumerate(np.zeros((steps, 7), dtype=np.float32)):
@@ -156,10 +160,11 @@ def _summary(rows: list[dict], errors: list[float], grid: int, samples: int,
 
 
 def dynamic_pipeline(resolution: float, eps: float, steps: int, warm_tol: float = WARM_TOL,
-                     error_checks: int = 0) -> dict:
+                     error_checks: int = 0, env_kwargs: dict | None = None) -> dict:
     """Median per-stage times [ms] of the filtered dynamic scene, cycles per step, and (with
     ``error_checks`` > 0) the largest error of the warm h against a tight solve."""
-    rows, errors, grid, samples = _dynamic_rows(resolution, eps, steps, warm_tol, error_checks)
+    rows, errors, grid, samples = _dynamic_rows(resolution, eps, steps, warm_tol, error_checks,
+                                                env_kwargs)
     return _summary(rows, errors, grid, samples, warm_tol)
 
 
@@ -287,6 +292,14 @@ def main(quick: bool = False, steps: int | None = None) -> dict:
     figures.update(dynamic_rounds(configs, n_dyn, 3))
     for name, res, eps in (("dynamic_50_eps0.1", 0.04, 0.1), ("dynamic_100_eps0.05", 0.02, 0.05)):
         figures[name] = dynamic_pipeline(res, eps, n_dyn)
+    try:  # the UR5e obstacle arm (seven mesh hulls rasterized per step) needs robosuite's assets
+        figures["dynamic_100_eps0.1_ur5e"] = dynamic_pipeline(
+            0.02, 0.1, n_dyn, env_kwargs={"obstacle_arm": "ur5e"})
+    except RobosuiteUnavailableError:
+        ur5e_note = ("(no UR5e row: robosuite is not installed in this environment; CI's "
+                     ".venv-robosuite/bin/python runs this script with it)")
+    else:
+        ur5e_note = None
     base = figures[f"dynamic_100_eps0.1_tol{WARM_TOLS[0]:g}"]["total"]
     for tol in WARM_TOLS[1:]:
         d = figures[f"dynamic_100_eps0.1_tol{tol:g}"]
@@ -315,6 +328,13 @@ def main(quick: bool = False, steps: int | None = None) -> dict:
         d[f"ratio_{name}_vs_default"] = d["total"] / default
         print(f"same run: step with the {name} warm start / the default = "
               f"{d[f'ratio_{name}_vs_default']:.2f}x (warm_tol {WARM_TOL:g})")
+    if ur5e_note:
+        print(ur5e_note)
+    else:
+        d = figures["dynamic_100_eps0.1_ur5e"]
+        d["ratio_ur5e_vs_default"] = d["total"] / default
+        print(f"same run: step with the UR5e obstacle arm / the simple arm (default) = "
+              f"{d['ratio_ur5e_vs_default']:.2f}x (occupancy {d['occupancy']:.2f} ms)")
     # The default-tolerance row under the name earlier reports used.
     figures["dynamic_100_eps0.1"] = figures[f"dynamic_100_eps0.1_tol{WARM_TOL:g}"]
     f = figures["field_stage_100"]

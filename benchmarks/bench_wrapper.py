@@ -1,7 +1,8 @@
 """Benchmark of the filtered environment: steps/s and the per-step PSF pipeline by stage.
 
 Static scene: raw env vs PSF-filtered env steps per second (same process, same seed,
-same adversarial nominal actions), and their ratio. Dynamic scene: the whole per-step
+same adversarial nominal actions, rounds alternating between the two), and the median of the
+rounds' ratios. Dynamic scene: the whole per-step
 pipeline (occupancy + buffer + warm Poisson update + interior grading and ∂h/∂t + QP)
 broken down by stage, at the 100³ grid with ε = 0.1 for several warm tolerances (same run,
 ratio against 1e-4, the wrapper's default before session 6; with the largest error of the
@@ -64,30 +65,31 @@ def _actions(n: int, seed: int = 0) -> np.ndarray:
     return np.repeat(held, 20, axis=0)[:n]
 
 
-def _steps_per_second(env: gym.Env, actions: np.ndarray, repeats: int) -> float:
-    rates = []
-    for r in range(repeats):
-        env.reset(seed=r)
-        t0 = time.perf_counter()
-        for a in actions:
-            _, _, term, trunc, _ = env.step(a)
-            if term or trunc:
-                env.reset(seed=r)
-        rates.append(len(actions) / (time.perf_counter() - t0))
-    return float(np.median(rates))
+def _steps_per_second(env: gym.Env, actions: np.ndarray, seed: int = 0) -> float:
+    """Steps/s of one rollout of ``actions`` (reset with ``seed`` at the start and on ends)."""
+    env.reset(seed=seed)
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset(seed=seed)
+    return len(actions) / (time.perf_counter() - t0)
 
 
 def static_throughput(steps: int, repeats: int) -> dict:
-    """Raw vs filtered steps/s on the static clutter scene."""
+    """Raw vs filtered steps/s on the static clutter scene: rounds alternate between the two
+    (same seed per round), so that this shared machine's load bursts hit both; the ratio is
+    the median of the rounds' ratios."""
     actions = _actions(steps)
     raw = gym.make(CLUTTER).unwrapped  # no wrappers at all: the fastest baseline
     filtered = PSFSafetyWrapper(gym.make(CLUTTER).unwrapped)
-    _steps_per_second(filtered, actions[:20], 1)  # compile and warm up
-    _steps_per_second(raw, actions[:20], 1)
-    raw_sps = _steps_per_second(raw, actions, repeats)
-    filt_sps = _steps_per_second(filtered, actions, repeats)
+    _steps_per_second(filtered, actions[:20])  # compile and warm up
+    _steps_per_second(raw, actions[:20])
+    rounds = [(_steps_per_second(raw, actions, r), _steps_per_second(filtered, actions, r))
+              for r in range(repeats)]
+    raw_sps, filt_sps = (float(np.median(v)) for v in zip(*rounds, strict=True))
     return {"raw_steps_per_s": raw_sps, "filtered_steps_per_s": filt_sps,
-            "ratio": filt_sps / raw_sps}
+            "ratio": float(np.median([f / r for r, f in rounds]))}
 
 
 @contextmanager
@@ -283,7 +285,7 @@ def field_stage(repeats: int) -> dict:
 
 def main(quick: bool = False, steps: int | None = None) -> dict:
     steps = steps or (100 if quick else 400)
-    figures = {"static": static_throughput(steps, 3 if quick else 5)}
+    figures = {"static": static_throughput(steps, 3 if quick else 9)}
     n_dyn = max(30, steps // 4)
     configs = {f"dynamic_100_eps0.1_tol{tol:g}": (tol, None) for tol in WARM_TOLS}
     # Earlier warm starts at the wrapper's tolerance, in the same rounds.

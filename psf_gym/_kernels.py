@@ -8,7 +8,8 @@ grid cells. Layouts (rotation matrices row-major):
 * ``BOX``:      ``[cx, cy, cz, R(9), hx, hy, hz]``
 * ``CAPSULE``:  ``[p0(3), p1(3), r]``
 * ``CYLINDER``: ``[cx, cy, cz, R(9), r, half_height]``
-* ``MESH``:     ``[F, planes(F*4: nx, ny, nz, d), triangles(F*9)]`` with ``n.x + d <= 0`` inside.
+* ``MESH``:     ``[F, planes(F*4: nx, ny, nz, d), triangles(F*9), V, vertices(V*3)]`` with
+  ``n.x + d <= 0`` inside (the hull's triangles and their planes, then its V vertices).
 
 ``fastmath`` stays off: rasterization decides ``sd <= inflate`` and must be reproducible.
 """
@@ -23,49 +24,57 @@ SPHERE, BOX, CAPSULE, CYLINDER, MESH = 0, 1, 2, 3, 4
 _GUARD = 1e-9
 
 
-@nb.njit(cache=True)
-def _tri_dist2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
-    # Ericson, Real-Time Collision Detection, 5.1.5: closest point by Voronoi region.
+@nb.njit(inline="always")
+def _tri_gap(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+    # p minus its closest point on triangle abc (Ericson, Real-Time Collision Detection,
+    # 5.1.5: closest point by Voronoi region).
     abx, aby, abz = bx - ax, by - ay, bz - az
     acx, acy, acz = cx - ax, cy - ay, cz - az
     apx, apy, apz = px - ax, py - ay, pz - az
     d1 = abx * apx + aby * apy + abz * apz
     d2 = acx * apx + acy * apy + acz * apz
     if d1 <= 0.0 and d2 <= 0.0:
-        return apx * apx + apy * apy + apz * apz
+        return apx, apy, apz
     bpx, bpy, bpz = px - bx, py - by, pz - bz
     d3 = abx * bpx + aby * bpy + abz * bpz
     d4 = acx * bpx + acy * bpy + acz * bpz
     if d3 >= 0.0 and d4 <= d3:
-        return bpx * bpx + bpy * bpy + bpz * bpz
+        return bpx, bpy, bpz
     vc = d1 * d4 - d3 * d2
     if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
         v = d1 / (d1 - d3)
         qx, qy, qz = apx - v * abx, apy - v * aby, apz - v * abz
-        return qx * qx + qy * qy + qz * qz
+        return qx, qy, qz
     cpx, cpy, cpz = px - cx, py - cy, pz - cz
     d5 = abx * cpx + aby * cpy + abz * cpz
     d6 = acx * cpx + acy * cpy + acz * cpz
     if d6 >= 0.0 and d5 <= d6:
-        return cpx * cpx + cpy * cpy + cpz * cpz
+        return cpx, cpy, cpz
     vb = d5 * d2 - d1 * d6
     if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
         w = d2 / (d2 - d6)
         qx, qy, qz = apx - w * acx, apy - w * acy, apz - w * acz
-        return qx * qx + qy * qy + qz * qz
+        return qx, qy, qz
     va = d3 * d6 - d5 * d4
     if va <= 0.0 and (d4 - d3) >= 0.0 and (d5 - d6) >= 0.0:
         w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
         qx = bpx - w * (cx - bx)
         qy = bpy - w * (cy - by)
         qz = bpz - w * (cz - bz)
-        return qx * qx + qy * qy + qz * qz
+        return qx, qy, qz
     denom = 1.0 / (va + vb + vc)
     v = vb * denom
     w = vc * denom
     qx = apx - abx * v - acx * w
     qy = apy - aby * v - acy * w
     qz = apz - abz * v - acz * w
+    return qx, qy, qz
+
+
+@nb.njit(cache=True)
+def _tri_dist2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Squared distance from p to triangle abc."""
+    qx, qy, qz = _tri_gap(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz)
     return qx * qx + qy * qy + qz * qz
 
 
@@ -145,6 +154,27 @@ def _tri_dist2_of(prm, t0, f, x, y, z):
                       prm[t + 5], prm[t + 6], prm[t + 7], prm[t + 8])
 
 
+@nb.njit(inline="always")
+def _tri_gap_of(prm, t0, f, x, y, z):
+    t = t0 + 9 * f
+    return _tri_gap(x, y, z, prm[t], prm[t + 1], prm[t + 2], prm[t + 3], prm[t + 4],
+                    prm[t + 5], prm[t + 6], prm[t + 7], prm[t + 8])
+
+
+@nb.njit(cache=True)
+def _mesh_support_bound(prm, x, y, z, qx, qy, qz):
+    # Lower bound on the distance from (x, y, z) to the hull along the direction q != 0: the
+    # gap to the hull's supporting plane with normal q (exact when q points from the closest
+    # hull point to the point).
+    nf = int(prm[0])
+    v0 = 1 + 13 * nf
+    smax = -1e300
+    for v in range(int(prm[v0])):
+        o = v0 + 1 + 3 * v
+        smax = max(smax, qx * prm[o] + qy * prm[o + 1] + qz * prm[o + 2])
+    return (qx * x + qy * y + qz * z - smax) / math.sqrt(qx * qx + qy * qy + qz * qz)
+
+
 @nb.njit(cache=True)
 def _mesh_outside(prm, x, y, z, enough2=-1.0, first=-1):
     # Outside: the closest hull point lies on a face whose plane the point is in front of.
@@ -205,6 +235,28 @@ def sd_points(kind, prm, pts, out):
 
 
 @nb.njit(cache=True)
+def _mesh_near(prm, x, y, z, face, inflate):
+    """A value that is <= ``inflate`` iff the hull's distance at (x, y, z) is, and otherwise a
+    lower bound on it (a point outside the hull whose largest plane value is ``face``'s).
+
+    Any triangle within the inflation decides the cell (squared, with a relative 1e-12 to
+    spare, so that its root is surely <= inflate); ``face``'s is tried first. Else the gap to
+    the supporting plane normal to ``face``'s closest point, if above the inflation, proves
+    the cell free with one pass over the vertices; only when neither does, all triangles in
+    front of the point are scanned, as :func:`_sd_mesh` does.
+    """
+    enough2 = inflate * inflate * (1.0 - 1e-12)
+    qx, qy, qz = _tri_gap_of(prm, 1 + 4 * int(prm[0]), face, x, y, z)
+    d2 = qx * qx + qy * qy + qz * qz
+    if d2 <= enough2:
+        return math.sqrt(d2)
+    bound = _mesh_support_bound(prm, x, y, z, qx, qy, qz)
+    if bound > inflate + _GUARD:
+        return bound
+    return _mesh_outside(prm, x, y, z, enough2, face)
+
+
+@nb.njit(cache=True)
 def _trace(kind, p, x, y, z0, dz, k, k_end, direction, inflate, inv_spacing):
     """First k from ``k`` towards ``k_end`` (exclusive) with sd <= inflate, or ``k_end``.
 
@@ -229,9 +281,7 @@ def _trace(kind, p, x, y, z0, dz, k, k_end, direction, inflate, inv_spacing):
             # triangle tests are most of a mesh's cost, is only taken near the surface.
             d, face = _mesh_plane_max(p, x, y, z)
             if 0.0 < d <= inflate + _GUARD:  # (the guard: rounding cannot flip a decision)
-                # Any triangle within the inflation decides the cell: stop there. (Squared,
-                # with a relative 1e-12 to spare, so that its root is surely <= inflate.)
-                d = _mesh_outside(p, x, y, z, inflate * inflate * (1.0 - 1e-12), face)
+                d = _mesh_near(p, x, y, z, face, inflate)
         d -= inflate
         if d <= 0.0:
             return k

@@ -266,7 +266,9 @@ class ConvexMesh(Shape):
             ) from exc
         object.__setattr__(self, "vertices", _frozen(verts))
         tris = verts[hull.simplices].reshape(-1, 9)
-        prm = np.concatenate([[len(tris)], hull.equations.ravel(), tris.ravel()])
+        corners = verts[hull.vertices]
+        prm = np.concatenate([[len(tris)], hull.equations.ravel(), tris.ravel(),
+                              [len(corners)], corners.ravel()])
         object.__setattr__(self, "_prm", _frozen(prm))
 
     def _packed(self):

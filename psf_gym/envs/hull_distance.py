@@ -94,8 +94,8 @@ _shape_cache: dict[tuple, object] = {}
 
 def posed_mesh(local, rotation: np.ndarray, position: np.ndarray):
     """``local.transformed(position, rotation)`` for a :class:`~psf_gym.geometry.ConvexMesh`,
-    without re-running qhull (~2 ms per call): its packed planes ``n.x + d <= 0`` and
-    triangles (the documented ``MESH`` layout of :mod:`psf_gym._kernels`) are moved instead.
+    without re-running qhull (~2 ms per call): its packed planes ``n.x + d <= 0``, triangles
+    and vertices (the documented ``MESH`` layout of :mod:`psf_gym._kernels`) are moved instead.
 
     Args:
         local: A ConvexMesh.
@@ -106,11 +106,15 @@ def posed_mesh(local, rotation: np.ndarray, position: np.ndarray):
 
     prm = local._prm
     n_f = int(prm[0])
+    v0 = 1 + 13 * n_f
     planes = prm[1:1 + 4 * n_f].reshape(n_f, 4)
     normals = planes[:, :3] @ rotation.T
-    tris = prm[1 + 4 * n_f:].reshape(-1, 3) @ rotation.T + position
+    # the triangles' corners and the hull's vertices: points, moved alike
+    points = np.concatenate([prm[1 + 4 * n_f:v0], prm[v0 + 1:]]).reshape(-1, 3)
+    points = (points @ rotation.T + position).ravel()
     packed = np.concatenate([[n_f], np.column_stack(
-        [normals, planes[:, 3] - normals @ position]).ravel(), tris.ravel()])
+        [normals, planes[:, 3] - normals @ position]).ravel(), points[:9 * n_f], prm[v0:v0 + 1],
+        points[9 * n_f:]])
     out = object.__new__(ConvexMesh)
     for name, value in (("vertices", local.vertices @ rotation.T + position), ("_prm", packed)):
         value.setflags(write=False)

@@ -273,6 +273,12 @@ def test_posed_mesh_equals_the_rehulled_transform(seed):
     pts = pos + rng.normal(scale=0.15, size=(200, 3))
     np.testing.assert_allclose(fast.signed_distance(pts), slow.signed_distance(pts), atol=1e-9)
     np.testing.assert_allclose(np.array(fast.aabb()), np.array(slow.aabb()), atol=1e-12)
+    # The rasterizer's certificates read the moved vertices too: the cells of the exact distance.
+    grid = VoxelGrid(pos - 0.4, pos + 0.4, (24, 24, 24))
+    centres = grid.points().reshape(-1, 3)
+    for inflate in (0.0, 0.05, 0.15):
+        brute = (fast.signed_distance(centres) <= inflate).reshape(grid.shape)
+        np.testing.assert_array_equal(grid.rasterize([fast], inflate), brute)
 
 
 def test_default_obstacle_arm_is_the_simple_arm():

@@ -127,8 +127,21 @@ def _sd_cylinder(prm, x, y, z):
 
 @nb.njit(cache=True)
 def _mesh_plane_max(prm, x, y, z):
-    # (largest plane value n.x + d, its face): the signed distance inside, a lower bound on
-    # it outside (the hull lies behind every face plane).
+    # The largest plane value n.x + d: the signed distance inside, a lower bound on it outside
+    # (the hull lies behind every face plane).
+    nf = int(prm[0])
+    best_plane = -1e300
+    for f in range(nf):
+        o = 1 + 4 * f
+        val = prm[o] * x + prm[o + 1] * y + prm[o + 2] * z + prm[o + 3]
+        best_plane = max(best_plane, val)
+    return best_plane
+
+
+@nb.njit(cache=True)
+def _mesh_plane_face(prm, x, y, z):
+    # The face of the largest plane value (a separate scan: tracking it costs the plane scan
+    # ~1.7x, and the trace needs it only near the surface).
     nf = int(prm[0])
     best_plane, face = -1e300, 0
     for f in range(nf):
@@ -136,12 +149,12 @@ def _mesh_plane_max(prm, x, y, z):
         val = prm[o] * x + prm[o + 1] * y + prm[o + 2] * z + prm[o + 3]
         if val > best_plane:
             best_plane, face = val, f
-    return best_plane, face
+    return face
 
 
 @nb.njit(cache=True)
 def _sd_mesh(prm, x, y, z):
-    best_plane = _mesh_plane_max(prm, x, y, z)[0]
+    best_plane = _mesh_plane_max(prm, x, y, z)
     if best_plane <= 0.0:
         return best_plane
     return _mesh_outside(prm, x, y, z)
@@ -279,9 +292,9 @@ def _trace(kind, p, x, y, z0, dz, k, k_end, direction, inflate, inv_spacing):
             # The plane bound first: where it is above ``inflate`` the cell is outside and
             # the bound (<= sd, 1-Lipschitz too) sets the skip; the exact distance, whose
             # triangle tests are most of a mesh's cost, is only taken near the surface.
-            d, face = _mesh_plane_max(p, x, y, z)
+            d = _mesh_plane_max(p, x, y, z)
             if 0.0 < d <= inflate + _GUARD:  # (the guard: rounding cannot flip a decision)
-                d = _mesh_near(p, x, y, z, face, inflate)
+                d = _mesh_near(p, x, y, z, _mesh_plane_face(p, x, y, z), inflate)
         d -= inflate
         if d <= 0.0:
             return k

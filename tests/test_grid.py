@@ -170,7 +170,7 @@ def test_mesh_distance_scan_stops_only_within_its_bound():
     mesh = ConvexMesh(rng.normal(size=(80, 3)) * 0.1)
     prm = mesh._kernel_data[1]
     for p in rng.normal(size=(300, 3)) * 0.3:
-        plane, face = K._mesh_plane_max(prm, *p)
+        plane, face = K._mesh_plane_max(prm, *p), K._mesh_plane_face(prm, *p)
         if plane <= 0.0:
             continue
         exact = K._mesh_outside(prm, *p)
@@ -179,3 +179,32 @@ def test_mesh_distance_scan_stops_only_within_its_bound():
             got = K._mesh_outside(prm, *p, bound * bound, face)
             # stopped early only at a triangle within the bound; else the exact distance
             assert got == exact if got > bound else exact <= got <= bound
+
+
+def test_mesh_near_surface_decides_as_the_exact_distance_and_bounds_it():
+    from psf_gym import _kernels as K
+
+    rng = np.random.default_rng(8)
+    # a cut box: few faces, sharp corners (as the enclosing polytopes of the UR5e's links)
+    cube = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    cut = rng.normal(size=(40, 3))
+    cut = cut / np.abs(cut).max(axis=1, keepdims=True) * 0.97
+    mesh = ConvexMesh(np.vstack([cube, cut]) * [0.05, 0.12, 0.2])
+    prm = mesh._kernel_data[1]
+    decided = {True: 0, False: 0}
+    for inflate in (0.02, 0.1, 0.2):
+        # points around the hull's corners, where the plane bound is loosest
+        corners = mesh.vertices[rng.integers(0, len(mesh.vertices), 1000)]
+        offsets = rng.normal(size=(1000, 3))
+        offsets *= inflate * rng.uniform(0.5, 1.5, (1000, 1)) / np.linalg.norm(
+            offsets, axis=1, keepdims=True)
+        for p in corners + offsets:
+            plane = K._mesh_plane_max(prm, *p)
+            if not 0.0 < plane <= inflate:
+                continue
+            exact = K._sd_mesh(prm, *p)
+            got = K._mesh_near(prm, *p, K._mesh_plane_face(prm, *p), inflate)
+            assert (got <= inflate) == (exact <= inflate)
+            assert got <= exact + 1e-12 or got <= inflate  # a lower bound when it says free
+            decided[bool(exact <= inflate)] += 1
+    assert min(decided.values()) > 50  # both outcomes exercised

@@ -110,19 +110,25 @@ def _fill(h, label, slope, layers, out):
             of[c] = _fill_value(hf[c], lf[c], slope, layers)
 
 
+@nb.njit(inline="always")
+def _fill_slab(h, label, slope, layers, out, i):
+    # The fill of slab i; returns its non-finite count.
+    lf, hf, of = label[i].ravel(), h[i].ravel(), out[i].ravel()
+    bad = 0
+    for c in range(lf.shape[0]):
+        v = _fill_value(hf[c], lf[c], slope, layers)
+        of[c] = v
+        bad += not math.isfinite(v)
+    return bad
+
+
 @nb.njit(parallel=True, cache=True, boundscheck=False)
 def _fill_counting(h, label, slope, layers, out):
     """:func:`_fill` from complete labels; returns the non-finite count of ``out``."""
     nx = h.shape[0]
     bads = np.zeros(nx, dtype=np.int64)
     for i in nb.prange(nx):
-        lf, hf, of = label[i].ravel(), h[i].ravel(), out[i].ravel()
-        bad = 0
-        for c in range(lf.shape[0]):
-            v = _fill_value(hf[c], lf[c], slope, layers)
-            of[c] = v
-            bad += not math.isfinite(v)
-        bads[i] = bad
+        bads[i] = _fill_slab(h, label, slope, layers, out, i)
     return bads.sum()
 
 
@@ -136,13 +142,7 @@ def _layers_fill(label, h, layers, slope, out):
     bads = np.zeros(nx, dtype=np.int64)
     for i in nb.prange(nx):
         _layers_yz(label, i, np.empty(label.shape[2], dtype=np.int16))
-        lf, hf, of = label[i].ravel(), h[i].ravel(), out[i].ravel()
-        bad = 0
-        for c in range(lf.shape[0]):
-            v = _fill_value(hf[c], lf[c], slope, layers)
-            of[c] = v
-            bad += not math.isfinite(v)
-        bads[i] = bad
+        bads[i] = _fill_slab(h, label, slope, layers, out, i)
     return bads.sum()
 
 

@@ -39,21 +39,28 @@ _X_BLOCKS = 4
 def _layers_x(free, cap, label):
     """Labels before the y and z passes of :func:`_layers`: init and the x pass."""
     nx, ny, nz = free.shape
-    c, one, zero = np.int16(cap), np.int16(1), np.int16(0)
+    c, zero = np.int16(cap), np.int16(0)
     for i in nb.prange(nx):
         for j in range(ny):
             for k in range(nz):
                 label[i, j, k] = zero if free[i, j, k] else c
     for b in nb.prange(_X_BLOCKS):
-        j0, j1 = b * ny // _X_BLOCKS, (b + 1) * ny // _X_BLOCKS
-        for i in range(1, nx):
-            for j in range(j0, j1):
-                for k in range(nz):
-                    label[i, j, k] = min(label[i, j, k], np.int16(label[i - 1, j, k] + one))
-        for i in range(nx - 2, -1, -1):
-            for j in range(j0, j1):
-                for k in range(nz):
-                    label[i, j, k] = min(label[i, j, k], np.int16(label[i + 1, j, k] + one))
+        _x_pass(label, b * ny // _X_BLOCKS, (b + 1) * ny // _X_BLOCKS)
+
+
+@nb.njit(inline="always")
+def _x_pass(label, j0, j1):
+    # The forward and backward sweeps along axis 0 over the rows j0 <= j < j1.
+    nx, nz = label.shape[0], label.shape[2]
+    one = np.int16(1)
+    for i in range(1, nx):
+        for j in range(j0, j1):
+            for k in range(nz):
+                label[i, j, k] = min(label[i, j, k], np.int16(label[i - 1, j, k] + one))
+    for i in range(nx - 2, -1, -1):
+        for j in range(j0, j1):
+            for k in range(nz):
+                label[i, j, k] = min(label[i, j, k], np.int16(label[i + 1, j, k] + one))
 
 
 @nb.njit(inline="always")
@@ -172,7 +179,7 @@ def _seed(free, label, sub, lo, blo, bhi, cap):
     occupied cells of ``B`` = [blo, bhi) (the ring ``E`` minus ``B`` keeps the old labels);
     then the x pass along axis 0, :data:`_X_BLOCKS` blocks of rows in parallel."""
     ex, ey, ez = sub.shape
-    c, one = np.int16(cap), np.int16(1)
+    c = np.int16(cap)
     # (Scalars, not array reads, inside the loops: a load that might alias the stores
     # kept them scalar, 8x slower.)
     i0, j0, k0 = lo[0], lo[1], lo[2]
@@ -189,15 +196,7 @@ def _seed(free, label, sub, lo, blo, bhi, cap):
                 for d in range(part.shape[0]):
                     part[d] = c * np.int16(not fr[d])
     for blk in nb.prange(_X_BLOCKS):
-        b0, b1 = blk * ey // _X_BLOCKS, (blk + 1) * ey // _X_BLOCKS
-        for a in range(1, ex):
-            for b in range(b0, b1):
-                for d in range(ez):
-                    sub[a, b, d] = min(sub[a, b, d], np.int16(sub[a - 1, b, d] + one))
-        for a in range(ex - 2, -1, -1):
-            for b in range(b0, b1):
-                for d in range(ez):
-                    sub[a, b, d] = min(sub[a, b, d], np.int16(sub[a + 1, b, d] + one))
+        _x_pass(sub, blk * ey // _X_BLOCKS, (blk + 1) * ey // _X_BLOCKS)
 
 
 class LayerLabels:

@@ -72,13 +72,6 @@ def _tri_gap(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
 
 
 @nb.njit(cache=True)
-def _tri_dist2(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
-    """Squared distance from p to triangle abc."""
-    qx, qy, qz = _tri_gap(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz)
-    return qx * qx + qy * qy + qz * qz
-
-
-@nb.njit(cache=True)
 def _local(prm, x, y, z):
     dx, dy, dz = x - prm[0], y - prm[1], z - prm[2]
     # q = R^T d with R stored row-major at prm[3:12].
@@ -161,17 +154,18 @@ def _sd_mesh(prm, x, y, z):
 
 
 @nb.njit(inline="always")
-def _tri_dist2_of(prm, t0, f, x, y, z):
-    t = t0 + 9 * f
-    return _tri_dist2(x, y, z, prm[t], prm[t + 1], prm[t + 2], prm[t + 3], prm[t + 4],
-                      prm[t + 5], prm[t + 6], prm[t + 7], prm[t + 8])
-
-
-@nb.njit(inline="always")
 def _tri_gap_of(prm, t0, f, x, y, z):
+    # _tri_gap for packed triangle f (triangles from t0 on).
     t = t0 + 9 * f
     return _tri_gap(x, y, z, prm[t], prm[t + 1], prm[t + 2], prm[t + 3], prm[t + 4],
                     prm[t + 5], prm[t + 6], prm[t + 7], prm[t + 8])
+
+
+@nb.njit(inline="always")
+def _tri_dist2_of(prm, t0, f, x, y, z):
+    # Squared distance to packed triangle f (the same sum of squares the scan always took).
+    qx, qy, qz = _tri_gap_of(prm, t0, f, x, y, z)
+    return qx * qx + qy * qy + qz * qz
 
 
 @nb.njit(cache=True)

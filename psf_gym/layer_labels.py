@@ -218,7 +218,7 @@ class LayerLabels:
         self._cap = -1
 
     def __getstate__(self) -> dict:
-        return {"last_update": "none"}
+        return {}  # the cache is rebuilt by the first call after unpickling
 
     def __setstate__(self, state: dict) -> None:
         self.__init__()

@@ -22,7 +22,7 @@ from psf_gym.filter.local_bounds import (
 from psf_gym.filter.margin import reach_all
 
 
-def field_bounds(f, psf, pos, jac):
+def sample_bounds(f, psf, pos, jac):
     """(M_h, L_h, L_t): per-sample local bounds (M,) over the reach of one hold period when
     the field exposes its coefficients and no override is given, else scalars.
 
@@ -68,7 +68,7 @@ def reference_front(f, q, v_nom, psf, stale: float, ee_target):
     grad, jac = fq.gradient[b], jac[b]
     if f.params.level > 0.0:
         h -= f.params.level
-    hess, gbound, lip = field_bounds(f, psf, pos[b], jac)
+    hess, gbound, lip = sample_bounds(f, psf, pos[b], jac)
     ee = (None, None, None)
     if f.clf is not None and ee_target is not None:
         ee = (f.robot.ee_position(q), f.robot.ee_jacobian(q),

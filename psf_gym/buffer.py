@@ -128,19 +128,24 @@ def _clearance_sq(d, faces):
 
 
 @nb.njit(cache=True)
-def _clear_layers(free, lo, hi):
-    """Set the first ``lo[a]`` and last ``hi[a]`` layers of ``free`` along each axis False."""
-    nx, ny, nz = free.shape
+def _invert_within_border(occ, lo, hi):
+    """``occ`` (a bool mask's uint8 view) becomes the free mask in place: ``not occ``, and 0
+    on the first ``lo[a]`` and last ``hi[a]`` layers along each axis, in one pass (numpy's
+    strided slice assignment of the k layers alone took 0.25 ms at 100^3, and a bool ``not``
+    does not vectorize)."""
+    nx, ny, nz = occ.shape
+    keep = np.ones(nz, np.uint8)
+    keep[:min(lo[2], nz)] = 0
+    keep[max(nz - hi[2], 0):] = 0
     for i in range(nx):
         edge_i = i < lo[0] or i >= nx - hi[0]
         for j in range(ny):
             if edge_i or j < lo[1] or j >= ny - hi[1]:
-                free[i, j, :] = False
-                continue
-            for k in range(min(lo[2], nz)):
-                free[i, j, k] = False
-            for k in range(max(nz - hi[2], 0), nz):
-                free[i, j, k] = False
+                for k in range(nz):
+                    occ[i, j, k] = 0
+            else:
+                for k in range(nz):
+                    occ[i, j, k] = (occ[i, j, k] ^ 1) & keep[k]
 
 
 @nb.njit(cache=True)
@@ -290,12 +295,14 @@ def buffer_shapes(grid, shapes, radius: float, *, border=True) -> np.ndarray:
     """
     r = _radius(radius)
     free = grid.rasterize(shapes, inflate=r)
-    np.logical_not(free, out=free)
     faces = _faces(border)
-    # Centre i lies (i + 0.5) * spacing from the low face, as in distance_transform.
-    layers = np.array([np.count_nonzero((np.arange(n) + 0.5) * grid.spacing < r)
-                       for n in grid.shape], dtype=np.int64)
-    _clear_layers(free, np.where(faces[0::2], layers, 0), np.where(faces[1::2], layers, 0))
+    # Centre i lies (i + 0.5) * spacing from the low face, as in distance_transform (the same
+    # float expression, so the same layers at a tie).
+    near = 0
+    while near < max(grid.shape) and (near + 0.5) * grid.spacing < r:
+        near += 1
+    _invert_within_border(free.view(np.uint8), np.where(faces[0::2], near, 0),
+                          np.where(faces[1::2], near, 0))
     if not free.any():
         # Error path only: the exact clearance of every centre names the largest radius.
         centres = grid.points().reshape(-1, 3)

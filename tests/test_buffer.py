@@ -108,6 +108,26 @@ def test_buffer_shapes_matches_definition():
         buffer_shapes(grid, [], 0.31)
 
 
+@pytest.mark.parametrize("border", [True, False, (True, False, False, True, True, False),
+                                    (False, False, False, False, False, True)])
+@pytest.mark.parametrize("r", [0.005, 0.02, 0.071, 0.15])
+def test_buffer_shapes_border_faces_match_definition(border, r):
+    # Each enabled face clears the layers whose centre is closer than r; the others none.
+    grid = VoxelGrid((0, 0, 0), (0.7, 0.4, 0.9), (35, 20, 45))
+    shapes = [Sphere([0.3, 0.2, 0.3], 0.08)]
+    free = buffer_shapes(grid, shapes, r, border=border)
+    c = grid.points().reshape(-1, 3)
+    faces = np.broadcast_to(np.asarray(border), (6,)).reshape(3, 2)
+    # Centre i lies (i + 0.5) and (n - 1 - i + 0.5) cells from the two faces (so a tie at
+    # either face is decided alike, as in distance_transform).
+    idx = np.indices(grid.shape).reshape(3, -1).T
+    n = np.asarray(grid.shape)
+    walls = np.stack([(idx + 0.5) * grid.spacing, (n - 1 - idx + 0.5) * grid.spacing], axis=2)
+    wall = np.where(faces, walls, np.inf).min(axis=(1, 2))
+    expect = (shapes[0].signed_distance(c) > r) & (wall >= r)
+    np.testing.assert_array_equal(free.ravel(), expect)
+
+
 def test_margin_and_safety_radius():
     assert discretization_margin(0.02) == pytest.approx(0.03 * math.sqrt(3), rel=1e-15)
     assert safety_radius(0.05, 0.02) == pytest.approx(0.05 + 0.03 * math.sqrt(3), rel=1e-15)

@@ -93,6 +93,31 @@ def test_rasterize_equals_brute_force(seed, inflate):
     np.testing.assert_array_equal(occ, _brute(grid, shapes, inflate))
 
 
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**31 - 1), st.sampled_from([0.0, 0.025, 0.05, 0.1]))
+def test_grid_aligned_shapes_rasterize_as_brute_force(seed, inflate):
+    # Faces on cell centres and parallel to the rows: the row distance is flat outside the
+    # shape and the boundary passes through centres, the worst case of the secant steps.
+    rng = np.random.default_rng(seed)
+    grid = VoxelGrid((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (20, 20, 20))
+    s = grid.spacing
+    shapes = []
+    for _ in range(4):
+        c = (rng.integers(2, 18, 3) + 0.5 * rng.integers(0, 2, 3)) * s
+        half = rng.integers(1, 5, 3) * s
+        kind = rng.integers(4)
+        if kind == 0:
+            shapes.append(Box(c, half))
+        elif kind == 1:
+            shapes.append(Cylinder(c, float(half[0]), float(half[2])))
+        elif kind == 2:
+            shapes.append(Capsule(c, c + np.array([0.0, 0.0, half[2]]), float(half[0])))
+        else:
+            shapes.append(Sphere(c, float(half[0])))
+    np.testing.assert_array_equal(grid.rasterize(shapes, inflate=inflate),
+                                  _brute(grid, shapes, inflate))
+
+
 def test_parallel_rasterize_matches_serial():
     grid = VoxelGrid((0.0, 0.0, 0.0), (1.0, 1.2, 0.8), (25, 30, 20))
     shapes = _random_shapes(np.random.default_rng(9))

@@ -618,6 +618,27 @@ def test_split_load_counting_finds_what_find_changed_finds(shape, seed):
     np.testing.assert_array_equal(got, expect[:n])  # same cells, same order
 
 
+@settings(max_examples=40, deadline=None)
+@given(shape=st.tuples(st.integers(1, 12), st.integers(1, 12), st.integers(1, 17)),
+       seed=st.integers(0, 2**31 - 1), rate=st.sampled_from([0.0, 0.002, 0.05, 0.5]))
+def test_parallel_mask_diff_lists_the_reference_cells_in_order(shape, seed, rate):
+    from psf_gym.poisson._composite import diff_mask_par
+    from psf_gym.poisson._warm import diff_mask
+
+    rng = np.random.default_rng(seed)
+    old = rng.random(shape) < 0.7
+    new = old ^ (rng.random(shape) < rate)  # (planes of any size: word tails included)
+    ref = np.full((new.size, 3), -1, dtype=np.int64)
+    n = diff_mask(new, old, ref)
+    got = np.full_like(ref, -1)
+    assert diff_mask_par(new, old, got) == n
+    np.testing.assert_array_equal(got[:n], ref[:n])
+    if n:  # too many for the output: the count, and nothing stored
+        small = np.full((n - 1, 3), -1, dtype=np.int64)
+        assert diff_mask_par(new, old, small) == n
+        assert (small == -1).all()
+
+
 @settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(shape=st.tuples(st.integers(1, 9), st.integers(1, 9), st.integers(1, 12)),
        seed=st.integers(0, 2**31 - 1))

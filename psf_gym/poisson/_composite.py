@@ -213,35 +213,57 @@ def assemble_residual(src, m, ec, wbuf, wbox, woff, bc, inv_s2, lo, h, nchunks):
 @njit(parallel=True, cache=True, fastmath=False)
 def diff_mask_par(new, old, idx):
     """Cells where the bool masks ``new`` and ``old`` differ, as ``_warm.diff_mask`` lists them
-    (same order), with the planes scanned in parallel (a count pass, then a gather of the
-    planes that have changes).
+    (same order), with the planes scanned in parallel.
+
+    A step of a moving scene changes a few hundred cells in a few dozen planes, so each plane
+    is first compared as 64-bit words; only a plane that differs gets per-row counts, and
+    only a row that differs is gathered.
 
     Args:
-        new, old: (n0, n1, n2) bool masks.
+        new, old: (n0, n1, n2) C-contiguous bool masks.
         idx: (cap, 3) int64 output of unpadded indices.
 
     Returns:
         Number of differing cells; when it exceeds ``cap`` nothing is stored.
     """
     n0, n1, n2 = new.shape
-    counts = np.zeros(n0, np.int64)
+    plane = n1 * n2
+    nw = plane // 8
+    a8 = new.reshape(n0, plane).view(np.uint8)
+    b8 = old.reshape(n0, plane).view(np.uint8)
+    rows = np.zeros((n0, n1), np.int64)
+    planes = np.zeros(n0, np.int64)
     for i in prange(n0):
-        c = 0
+        aw = a8[i, :nw * 8].view(np.uint64)
+        bw = b8[i, :nw * 8].view(np.uint64)
+        acc = np.uint64(0)
+        for w in range(nw):
+            acc |= aw[w] ^ bw[w]
+        for q in range(nw * 8, plane):
+            acc |= np.uint64(a8[i, q] ^ b8[i, q])
+        if acc == 0:
+            continue
+        s = 0
         for j in range(n1):
+            c = 0
             for k in range(n2):
-                c += 1 if new[i, j, k] != old[i, j, k] else 0
-        counts[i] = c
+                c += a8[i, j * n2 + k] ^ b8[i, j * n2 + k]  # (bools are 0 or 1)
+            rows[i, j] = c
+            s += c
+        planes[i] = s
     offs = np.zeros(n0 + 1, np.int64)
     for i in range(n0):
-        offs[i + 1] = offs[i] + counts[i]
+        offs[i + 1] = offs[i] + planes[i]
     total = offs[n0]
     if total > idx.shape[0]:
         return total
     for i in prange(n0):
-        if counts[i] == 0:
+        if planes[i] == 0:
             continue
         c = offs[i]
         for j in range(n1):
+            if rows[i, j] == 0:
+                continue
             for k in range(n2):
                 if new[i, j, k] != old[i, j, k]:
                     idx[c, 0] = i

@@ -276,11 +276,12 @@ def _trace(kind, p, x, y, zlow, dz, k, k_end, direction, inflate, inv_spacing):
     beyond the last two samples the row's distance lies above their secant. The trace steps
     to the secant's zero when that is further than the Lipschitz step, and stops at ``k_end``
     when the distance did not decrease (it cannot come down again). The secant of two
-    samples of rounding error ~1e-16 m errs by far less than ``_GUARD`` over a row.
-    (Not for meshes: their trace mixes the plane bound with exact distances.)
+    samples of rounding error ~1e-16 m errs by far less than ``_GUARD`` over a row. A mesh's
+    plane bound (a maximum of affine functions) is convex too, so two successive plane-bound
+    samples give the same steps; a sample of the exact distance near the surface starts a
+    new pair (the two functions differ).
     """
-    kp, dp = -1, 0.0  # the previous sample (none yet)
-    secant = kind != MESH
+    kp, dp = -1, 0.0  # the previous sample of the same convex function (none yet)
     while k != k_end:
         z = zlow + (k + 0.5) * dz  # (as VoxelGrid.points: the same centre to the bit)
         if kind == SPHERE:
@@ -298,11 +299,12 @@ def _trace(kind, p, x, y, zlow, dz, k, k_end, direction, inflate, inv_spacing):
             d = _mesh_plane_max(p, x, y, z)
             if 0.0 < d <= inflate + _GUARD:  # (the guard: rounding cannot flip a decision)
                 d = _mesh_near(p, x, y, z, _mesh_plane_face(p, x, y, z), inflate)
+                kp = -2  # (not a plane-bound sample: no secant with it)
         d -= inflate
         if d <= 0.0:
             return k
         span = (d - _GUARD) * inv_spacing
-        if secant and kp >= 0:
+        if kp >= 0:
             drop = dp - d
             if drop <= 0.0:
                 return k_end
@@ -311,7 +313,10 @@ def _trace(kind, p, x, y, zlow, dz, k, k_end, direction, inflate, inv_spacing):
         step = 1
         if span > 1.0:
             step = math.ceil(span)
-        kp, dp = k, d
+        if kp == -2:
+            kp = -1
+        else:
+            kp, dp = k, d
         k = min(k + step, k_end) if direction > 0 else max(k - step, k_end)
     return k_end
 

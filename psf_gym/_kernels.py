@@ -264,8 +264,9 @@ def _mesh_near(prm, x, y, z, face, inflate):
 
 
 @nb.njit(inline="always")  # (inlined with the secant steps: 1.2x faster rows)
-def _trace(kind, p, x, y, zlow, dz, k, k_end, direction, inflate, inv_spacing):
-    """First k from ``k`` towards ``k_end`` (exclusive) with sd <= inflate, or ``k_end``.
+def _trace(kind, p, x, y, zlow, dz, k, k_end, direction, inflate, inv_spacing, hint):
+    """First k from ``k`` towards ``k_end`` (exclusive) with sd <= inflate, or ``k_end``;
+    and the mesh face to try first next time.
 
     Sphere tracing: the signed distance is 1-Lipschitz, so a cell at ``d > 0`` above
     ``inflate`` rules out every cell closer than ``d`` along the row (for a mesh, ``d`` may be
@@ -280,7 +281,14 @@ def _trace(kind, p, x, y, zlow, dz, k, k_end, direction, inflate, inv_spacing):
     plane bound (a maximum of affine functions) is convex too, so two successive plane-bound
     samples give the same steps; a sample of the exact distance near the surface starts a
     new pair (the two functions differ).
+
+    ``hint`` (meshes; -1 for none) is the face of the last near-surface test, usually the
+    face of the next cell's too: a triangle within the inflation decides a cell, so where
+    ``hint``'s is, the plane scans are skipped (the same test and margin as
+    :func:`_mesh_near`'s).
     """
+    enough2 = inflate * inflate * (1.0 - 1e-12)
+    t0 = 1 + 4 * int(p[0]) if kind == MESH else 0
     kp, dp = -1, 0.0  # the previous sample of the same convex function (none yet)
     while k != k_end:
         z = zlow + (k + 0.5) * dz  # (as VoxelGrid.points: the same centre to the bit)
@@ -296,18 +304,21 @@ def _trace(kind, p, x, y, zlow, dz, k, k_end, direction, inflate, inv_spacing):
             # The plane bound first: where it is above ``inflate`` the cell is outside and
             # the bound (<= sd, 1-Lipschitz too) sets the skip; the exact distance, whose
             # triangle tests are most of a mesh's cost, is only taken near the surface.
+            if hint >= 0 and _tri_dist2_of(p, t0, hint, x, y, z) <= enough2:
+                return k, hint
             d = _mesh_plane_max(p, x, y, z)
             if 0.0 < d <= inflate + _GUARD:  # (the guard: rounding cannot flip a decision)
-                d = _mesh_near(p, x, y, z, _mesh_plane_face(p, x, y, z), inflate)
+                hint = _mesh_plane_face(p, x, y, z)
+                d = _mesh_near(p, x, y, z, hint, inflate)
                 kp = -2  # (not a plane-bound sample: no secant with it)
         d -= inflate
         if d <= 0.0:
-            return k
+            return k, hint
         span = (d - _GUARD) * inv_spacing
         if kp >= 0:
             drop = dp - d
             if drop <= 0.0:
-                return k_end
+                return k_end, hint
             # (capped: a near-flat row would overflow the cell count)
             span = min(max(span, (d - _GUARD) * abs(k - kp) / drop), 1e9)
         step = 1
@@ -318,7 +329,7 @@ def _trace(kind, p, x, y, zlow, dz, k, k_end, direction, inflate, inv_spacing):
         else:
             kp, dp = k, d
         k = min(k + step, k_end) if direction > 0 else max(k - step, k_end)
-    return k_end
+    return k_end, hint
 
 
 @nb.njit(cache=True)
@@ -334,6 +345,7 @@ def _slab(occ, i, lower, spacing, kinds, offsets, prm, blocks, balls, inflate):
         p = prm[offsets[s]:offsets[s + 1]]
         cx, cy, cz = balls[s, 0], balls[s, 1], balls[s, 2]
         big = balls[s, 3] + inflate + _GUARD  # (a centre on the ball survives rounding)
+        front = back = -1  # the faces of the rows' last near tests at either end (meshes)
         for j in range(blocks[s, 1], blocks[s, 4]):
             y = lower[1] + (j + 0.5) * spacing
             rho2 = (x - cx) * (x - cx) + (y - cy) * (y - cy)
@@ -345,10 +357,12 @@ def _slab(occ, i, lower, spacing, kinds, offsets, prm, blocks, balls, inflate):
             k1 = min(blocks[s, 5], math.ceil((cz + half - z0) * inv) + 2)
             if k1 <= k0:
                 continue
-            first = _trace(kind, p, x, y, lower[2], spacing, k0, k1, 1, inflate, inv)
+            first, front = _trace(kind, p, x, y, lower[2], spacing, k0, k1, 1, inflate, inv,
+                                  front)
             if first == k1:
                 continue
-            last = _trace(kind, p, x, y, lower[2], spacing, k1 - 1, first, -1, inflate, inv)
+            last, back = _trace(kind, p, x, y, lower[2], spacing, k1 - 1, first, -1, inflate,
+                                inv, back)
             for k in range(first, last + 1):
                 occ[i, j, k] = True
 

@@ -189,7 +189,7 @@ def test_many_faced_meshes_rasterize_as_their_exact_distance(seed, inflate):
 
 
 def test_mesh_distance_scan_stops_only_within_its_bound():
-    from psf_gym import _kernels as K
+    from psf_gym import _mesh_kernels as K
 
     rng = np.random.default_rng(4)
     mesh = ConvexMesh(rng.normal(size=(80, 3)) * 0.1)
@@ -207,7 +207,7 @@ def test_mesh_distance_scan_stops_only_within_its_bound():
 
 
 def test_mesh_near_surface_decides_as_the_exact_distance_and_bounds_it():
-    from psf_gym import _kernels as K
+    from psf_gym import _mesh_kernels as K
 
     rng = np.random.default_rng(8)
     # a cut box: few faces, sharp corners (as the enclosing polytopes of the UR5e's links)

@@ -105,9 +105,12 @@ def test_grid_aligned_shapes_rasterize_as_brute_force(seed, inflate):
     for _ in range(4):
         c = (rng.integers(2, 18, 3) + 0.5 * rng.integers(0, 2, 3)) * s
         half = rng.integers(1, 5, 3) * s
-        kind = rng.integers(4)
+        kind = rng.integers(5)
         if kind == 0:
             shapes.append(Box(c, half))
+        elif kind == 4:  # the same box as a hull: its plane bound is flat along rows too
+            corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+            shapes.append(ConvexMesh(c + corners * half))
         elif kind == 1:
             shapes.append(Cylinder(c, float(half[0]), float(half[2])))
         elif kind == 2:

@@ -143,6 +143,7 @@ def _trace(kind, p, x, y, zlow, dz, k, k_end, direction, inflate, inv_spacing, h
     t0 = 1 + 4 * int(p[0]) if kind == MESH else 0
     kp, dp = -1, 0.0  # the previous sample of the same convex function (none yet)
     while k != k_end:
+        convex = True  # (False: the exact distance near a mesh, not its plane bound)
         z = zlow + (k + 0.5) * dz  # (as VoxelGrid.points: the same centre to the bit)
         if kind == SPHERE:
             d = _sd_sphere(p, x, y, z)
@@ -162,12 +163,12 @@ def _trace(kind, p, x, y, zlow, dz, k, k_end, direction, inflate, inv_spacing, h
             if 0.0 < d <= inflate + _GUARD:  # (the guard: rounding cannot flip a decision)
                 hint = _mesh_plane_face(p, x, y, z)
                 d = _mesh_near(p, x, y, z, hint, inflate)
-                kp = -2  # (not a plane-bound sample: no secant with it)
+                convex = False
         d -= inflate
         if d <= 0.0:
             return k, hint
         span = (d - _GUARD) * inv_spacing
-        if kp >= 0:
+        if convex and kp >= 0:
             drop = dp - d
             if drop <= 0.0:
                 return k_end, hint
@@ -176,10 +177,7 @@ def _trace(kind, p, x, y, zlow, dz, k, k_end, direction, inflate, inv_spacing, h
         step = 1
         if span > 1.0:
             step = math.ceil(span)
-        if kp == -2:
-            kp = -1
-        else:
-            kp, dp = k, d
+        kp, dp = (k, d) if convex else (-1, 0.0)
         k = min(k + step, k_end) if direction > 0 else max(k - step, k_end)
     return k_end, hint
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from psf_gym._mask_diff import differing_planes
 from psf_gym.errors import InvalidParameterError
 
 FULL_FRACTION = 0.5
@@ -121,18 +122,6 @@ def _layers(free, cap, label):
 
 
 @nb.njit(parallel=True, cache=True, boundscheck=False)
-def _planes_differ(a, b, out):
-    """``out[i]`` = whether rows ``a[i]`` and ``b[i]`` differ (2-D, any unsigned type: the
-    masks' planes viewed as uint64 words where their size allows, 8 cells per compare)."""
-    for i in nb.prange(a.shape[0]):
-        d = a.dtype.type(0)
-        ra, rb = a[i], b[i]
-        for c in range(ra.shape[0]):
-            d |= ra[c] ^ rb[c]
-        out[i] = d != 0
-
-
-@nb.njit(parallel=True, cache=True, boundscheck=False)
 def _plane_extents(a, b, planes, ext):
     """``ext[n]`` = (j0, j1, k0, k1), the inclusive extent of the differing cells of plane
     ``planes[n]`` of the uint8 masks ``a`` and ``b`` (j1 = -1: none)."""
@@ -157,13 +146,7 @@ def _plane_extents(a, b, planes, ext):
 def _changed_box(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     """Half-open bounding box ``(lo (3,), hi (3,))`` of the cells where the bool masks ``a``
     and ``b`` (same shape, C-contiguous) differ, or None if they are equal."""
-    nx = a.shape[0]
-    flat_a, flat_b = a.reshape(nx, -1).view(np.uint8), b.reshape(nx, -1).view(np.uint8)
-    if flat_a.shape[1] % 8 == 0:
-        flat_a, flat_b = flat_a.view(np.uint64), flat_b.view(np.uint64)
-    differ = np.empty(nx, dtype=np.bool_)
-    _planes_differ(flat_a, flat_b, differ)
-    planes = np.flatnonzero(differ)
+    planes = np.flatnonzero(differing_planes(a, b))
     if planes.size == 0:
         return None
     ext = np.empty((planes.size, 4), dtype=np.int64)

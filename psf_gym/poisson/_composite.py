@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from psf_gym._mask_diff import differing_planes
+
 
 @njit(inline="always")
 def _parents(i):
@@ -210,14 +212,13 @@ def assemble_residual(src, m, ec, wbuf, wbox, woff, bc, inv_s2, lo, h, nchunks):
     return total, bads.sum()
 
 
-@njit(parallel=True, cache=True, fastmath=False)
-def diff_mask_par(new, old, idx):
+def diff_mask_par(new: np.ndarray, old: np.ndarray, idx: np.ndarray) -> int:
     """Cells where the bool masks ``new`` and ``old`` differ, as ``_warm.diff_mask`` lists them
     (same order), with the planes scanned in parallel.
 
-    A step of a moving scene changes a few hundred cells in a few dozen planes, so each plane
-    is first compared as 64-bit words; only a plane that differs gets per-row counts, and
-    only a row that differs is gathered.
+    A step of a moving scene changes a few hundred cells in a few dozen planes, so whole
+    planes are compared first (:func:`psf_gym._mask_diff.differing_planes`); only a plane that
+    differs gets per-row counts, and only a row that differs is gathered.
 
     Args:
         new, old: (n0, n1, n2) C-contiguous bool masks.
@@ -226,28 +227,24 @@ def diff_mask_par(new, old, idx):
     Returns:
         Number of differing cells; when it exceeds ``cap`` nothing is stored.
     """
+    return int(_gather_changed(new, old, differing_planes(new, old), idx))
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def _gather_changed(new, old, differ, idx):
+    # The differing cells of the planes flagged in ``differ``, in C order (see diff_mask_par).
     n0, n1, n2 = new.shape
-    plane = n1 * n2
-    nw = plane // 8
-    a8 = new.reshape(n0, plane).view(np.uint8)
-    b8 = old.reshape(n0, plane).view(np.uint8)
+    a8, b8 = new.view(np.uint8), old.view(np.uint8)
     rows = np.zeros((n0, n1), np.int64)
     planes = np.zeros(n0, np.int64)
     for i in prange(n0):
-        aw = a8[i, :nw * 8].view(np.uint64)
-        bw = b8[i, :nw * 8].view(np.uint64)
-        acc = np.uint64(0)
-        for w in range(nw):
-            acc |= aw[w] ^ bw[w]
-        for q in range(nw * 8, plane):
-            acc |= np.uint64(a8[i, q] ^ b8[i, q])
-        if acc == 0:
+        if not differ[i]:
             continue
         s = 0
         for j in range(n1):
             c = 0
             for k in range(n2):
-                c += a8[i, j * n2 + k] ^ b8[i, j * n2 + k]  # (bools are 0 or 1)
+                c += a8[i, j, k] ^ b8[i, j, k]  # (bools are 0 or 1)
             rows[i, j] = c
             s += c
         planes[i] = s

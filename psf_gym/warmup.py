@@ -85,6 +85,34 @@ def warm_envs(steps: int = 3) -> None:
                         control=control, max_steps=steps)
         run_episode(env_id, "adversarial:random", filter_on=True, seed=0, max_steps=steps,
                     wrapper_kwargs={"occupancy": "depth"})
+    _warm_escape(ENV_IDS[1])
+
+
+def _warm_escape(env_id: str) -> None:
+    """The filter's escape search (line search and lift), which a few steps rarely reach: it
+    compiled at the first approaching obstacle without a certified QP answer, a ~2 s stall in
+    the middle of an episode."""
+    import gymnasium as gym
+
+    from psf_gym.filter.escape import line_search
+    from psf_gym.filter.reference import reference_front
+    from psf_gym.wrappers import PSFSafetyWrapper
+
+    env = PSFSafetyWrapper(gym.make(env_id))
+    try:
+        env.reset(seed=0)
+        f = env.safety_filter
+        q = np.asarray(env.unwrapped.joint_positions(), dtype=np.float64)
+        v = np.zeros(f.n)
+        ctx = reference_front(f, q, v, env.psf, 0.0, None)[3]
+        if ctx is None:
+            raise RuntimeError("warm-up: the filter returned no context to search from")
+        # (Unit gradients: the stand-in field is flat, and the search needs a direction.)
+        ctx = ctx._replace(gradient=np.ones_like(ctx.gradient))
+        line_search(f, ctx, f.builder.build(ctx, v), v)
+        f.builder.lift(v)
+    finally:
+        env.close()
 
 
 _WARMERS = {"poisson": warm_poisson, "envs": warm_envs}

@@ -35,3 +35,21 @@ def test_stand_in_solve_keeps_the_solver_contract():
     free[1:3, 1:3, 1:3] = True
     out = warmup._stand_in_solve(free, 0.1)
     assert out.converged and np.all(out.h[~free] == 0.0) and np.all(out.h[free] > 0.0)
+
+
+def test_escape_warm_up_reaches_the_compiled_line_search(monkeypatch):
+    # A few filtered steps rarely need an escape: without this part the search compiled at
+    # the first approaching obstacle, mid-episode.
+    from psf_gym.envs import ENV_IDS
+    from psf_gym.filter import certify, constraints, qp
+
+    calls = []
+    scan = constraints.SampleCBF.scan
+
+    def counting(self, *args):
+        calls.append(1)
+        return scan(self, *args)
+
+    monkeypatch.setattr(constraints.SampleCBF, "scan", counting)
+    warmup._warm_escape(ENV_IDS[1])
+    assert calls and certify.scan_line.signatures and qp._lift.signatures

@@ -8,11 +8,13 @@ that split the work between them:
 
 * ``poisson``: cold and warm multigrid solves (serial and parallel kernels, the global warm
   update and the opt-in windowed one, a loose warm chain from the previous results, constant
-  and array forcing) and red-black SOR;
+  and array forcing, a sphere moving through a 100³ box: the coarse levels' float32 kernels
+  and the hierarchy patch) and red-black SOR;
 * ``envs``: a few filtered steps of every environment in both control modes (robot
   kinematics, surface sampling, rasterization and buffering, the field and its bounds, the
-  interior grading, the fused filter front, true distances), with the Poisson solve replaced
-  by a stand-in so that this process does not compile the solver's kernels a second time.
+  interior grading, the fused filter front, the escape search, true distances), with the
+  Poisson solve replaced by a stand-in so that this process does not compile the solver's
+  kernels a second time.
 
 The test suite runs it before its xdist workers start (``tests/conftest.py``), so that the two
 workers do not both compile the same kernels.
@@ -62,6 +64,27 @@ def warm_poisson() -> None:
             out = poisson.solve(step, spacing, initial=out, tol=3e-3)
         poisson.solve(free, spacing, forcing=np.full(free.shape, -1.0))
         poisson.solve(free, spacing, method="sor", tol=1e-3)
+    _warm_moving_sphere()
+
+
+def _warm_moving_sphere(n: int = 100, steps: int = 4) -> None:
+    """Warm solves of a sphere moving by a cell per step in a box, as the moving scene runs
+    them. The random masks above leave no coarse level below the first (a coarse cell is
+    free only if its 8 children are), so the coarse kernels, their float32 overloads and the
+    hierarchy patch compiled in the scene's first steps. At 100³ level 1 is above the
+    parallel-kernel threshold and every coarse level keeps a free cell (a hierarchy that
+    lost one is rebuilt, not patched)."""
+    from psf_gym import poisson
+
+    c = (np.arange(n) + 0.5) / n
+    x, y, z = np.meshgrid(c, c, c, indexing="ij")
+    inner = np.zeros((n, n, n), dtype=bool)
+    inner[1:-1, 1:-1, 1:-1] = True
+    out = None
+    for s in range(steps):
+        free = inner & ((x - 0.3 - s / n) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2 > 0.1 ** 2)
+        out = poisson.solve(free, 2.0 / n, initial=out, tol=1e-6 if out is None else 3e-3)
+    poisson.solve(free, 2.0 / n, initial=out, tol=1e-4)
 
 
 def _stand_in_solve(free, spacing, forcing=-1.0, initial=None, tol=1e-6, method="multigrid",
@@ -89,9 +112,9 @@ def warm_envs(steps: int = 3) -> None:
 
 
 def _warm_escape(env_id: str) -> None:
-    """The filter's escape search (line search and lift), which a few steps rarely reach: it
-    compiled at the first approaching obstacle without a certified QP answer, a ~2 s stall in
-    the middle of an episode."""
+    """The filter's escape search (line search, lift, certification), which a few steps rarely
+    reach: it compiled at the first approaching obstacle without a certified QP answer, a ~2 s
+    stall in the middle of an episode."""
     import gymnasium as gym
 
     from psf_gym.filter.escape import line_search
@@ -109,8 +132,9 @@ def _warm_escape(env_id: str) -> None:
             raise RuntimeError("warm-up: the filter returned no context to search from")
         # (Unit gradients: the stand-in field is flat, and the search needs a direction.)
         ctx = ctx._replace(gradient=np.ones_like(ctx.gradient))
-        line_search(f, ctx, f.builder.build(ctx, v), v)
-        f.builder.lift(v)
+        qp = f.builder.build(ctx, v)
+        line_search(f, ctx, qp, v)
+        f.cbf.certify(ctx, qp, f._rows.start, f.builder.lift(v), f._margin, np.empty(f.n))
     finally:
         env.close()
 

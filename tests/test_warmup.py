@@ -53,3 +53,25 @@ def test_escape_warm_up_reaches_the_compiled_line_search(monkeypatch):
     monkeypatch.setattr(constraints.SampleCBF, "scan", counting)
     warmup._warm_escape(ENV_IDS[1])
     assert calls and certify.scan_line.signatures and qp._lift.signatures
+    assert certify._certify.signatures
+
+
+def test_moving_sphere_warm_up_patches_the_hierarchy_on_float32_coarse_levels(monkeypatch):
+    # What the moving scene's steps run: hierarchy patches (no rebuild) and float32 coarse
+    # kernels, serial and parallel; the random masks of the other solves have no level 2.
+    from psf_gym.poisson import _patch, _stencil, hierarchy
+
+    rebuilt = []
+    coarsen = hierarchy.Hierarchy._coarsen
+
+    def counting(self):
+        rebuilt.append(1)
+        coarsen(self)
+
+    monkeypatch.setattr(hierarchy.Hierarchy, "_coarsen", counting)
+    hierarchy.invalidate_cache()
+    warmup._warm_moving_sphere()
+    assert rebuilt == [1]  # the cold solve's build only: every warm step patched
+    for fn in (_patch._coefficients_par, _patch._coefficients_ser, _stencil.prolong_add_par,
+               _stencil.residual_restrict_par, _stencil.residual_restrict_ser):
+        assert any("float32" in str(s) for s in fn.signatures), fn

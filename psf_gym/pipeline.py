@@ -178,7 +178,7 @@ class PSFPipeline:
         # (The shapes that did not move since the last build reuse their occupancy.)
         occ = self._shapes.rasterize(self.grid, shapes, radius)
         t1 = time.perf_counter()
-        free = ~occ & self._border(radius)
+        free = np.greater(self._border(radius), occ)  # border & ~occ, in one pass
         t2 = time.perf_counter()
         return self._solve(free, t, t0, t1, t2)
 

@@ -55,8 +55,15 @@ def _levels_equal(a, b):
             nb = np.roll(la.m, -step, axis=axis).astype(bool)
             read = free & ~nb
             np.testing.assert_array_equal(la.th[d][read], lb.th[d][read])
-        for fa, fb in zip((*la.ext, *la.fold), (*lb.ext, *lb.fold), strict=True):
+        # (Patched extrapolation lists keep their entries in no fixed order: compare by cell.)
+        for fa, fb in zip((*_by_cell(la.ext), *la.fold), (*_by_cell(lb.ext), *lb.fold),
+                          strict=True):
             np.testing.assert_array_equal(fa, fb)
+
+
+def _by_cell(ext):
+    order = np.argsort(np.asarray(ext.dst), kind="stable")
+    return [np.asarray(a)[order] for a in ext]
 
 
 def _random_cubes(rng, n, count):

@@ -136,3 +136,49 @@ def test_deferred_lists_run_dense_first_and_change_no_bit(monkeypatch):
     for a, b in zip(deferred, eager, strict=True):
         np.testing.assert_array_equal(a.h, b.h)
         assert (a.residual, a.iterations) == (b.residual, b.iterations)
+
+
+def test_kept_extrapolation_lists_change_no_bit_of_a_moving_scene(monkeypatch):
+    """A loose warm chain of patches (level 1 parallel) with the kept extrapolation lists
+    gives bitwise the answers of dense-first lists rebuilt after every patch."""
+    from psf_gym.poisson import _extrap, _patch, _threads
+    from psf_gym.poisson import hierarchy as hierarchy_mod
+    from psf_gym.poisson.level import set_lists
+
+    monkeypatch.setattr(_threads, "_mode", _threads.get_threads())  # (see above)
+    n = 72
+    c = (np.arange(n) + 0.5) / n
+    x, y, z = np.meshgrid(c, c, c, indexing="ij")
+    inner = np.zeros((n, n, n), dtype=bool)
+    inner[1:-1, 1:-1, 1:-1] = True
+    masks = [inner & ((x - 0.3 - k / n) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2 > 0.1**2)
+             for k in range(5)]
+    patched = []
+    patch_levels = hierarchy_mod.patch_levels
+
+    def spy(levels, cells):
+        patched.append(patch_levels(levels, cells))
+        return patched[-1]
+
+    monkeypatch.setattr(hierarchy_mod, "patch_levels", spy)
+
+    def run(kinds=None):
+        hierarchy_mod.invalidate_cache()
+        out = [poisson.solve(masks[0], 2.0 / n, tol=1e-6)]
+        for k, free in enumerate(masks[1:]):
+            out.append(poisson.solve(free, 2.0 / n, tol=3e-3, initial=out[-1]))
+            if k == 2 and kinds is not None:  # (the last move empties the 3³ level: rebuilt)
+                levels = hierarchy_mod.get_hierarchy((n, n, n)).levels
+                kinds.extend((lev.parallel, type(lev.ext)) for lev in levels[1:])
+        out.append(poisson.solve(masks[0], 2.0 / n, tol=1e-6, initial=out[-1].h))
+        return out
+
+    kinds = []
+    kept = run(kinds)
+    assert patched[:3] == [True] * 3
+    assert kinds[0][0] and all(k is _extrap.KeptExtrapolation for _, k in kinds)
+    monkeypatch.setattr(_patch, "_patch_lists", lambda parent, coarse, cells:
+                        set_lists(parent, coarse))
+    for a, b in zip(kept, run(), strict=True):
+        np.testing.assert_array_equal(a.h, b.h)
+        assert (a.residual, a.iterations) == (b.residual, b.iterations)

@@ -334,6 +334,54 @@ def test_sparse_extrapolation_is_the_dense_kernel(shape):
     np.testing.assert_array_equal(listed.reshape(padded)[inner], expect[inner])
 
 
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), steps=st.integers(1, 4))
+def test_kept_extrapolation_follows_mask_and_theta_changes(seed, steps):
+    """Updated at the changed cells only, the kept lists hold the fresh build's entries (in
+    some order) and write bitwise what the dense scan writes; full arrays report it."""
+    from psf_gym.poisson import _coarsen as co
+    from psf_gym.poisson import _extrap as ex
+
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(v) for v in rng.integers(3, 12, 3))
+    padded = tuple(n + 2 for n in shape)
+    m = np.zeros(padded, np.uint8)
+    m[1:-1, 1:-1, 1:-1] = rng.random(shape) < 0.7
+    th = rng.uniform(0.5, 2.0, size=(6, *padded))
+    kept = ex.KeptExtrapolation.build(m, th)
+    for _ in range(steps):
+        cells = np.argwhere(rng.random(shape) < rng.uniform(0.02, 0.3))
+        sel = tuple((cells + 1).T)
+        m[sel] = rng.random(len(cells)) < 0.5
+        th[(slice(None), *sel)] = rng.uniform(0.5, 2.0, size=(6, len(cells)))
+        if not kept.update(m, th, cells):
+            kept = ex.KeptExtrapolation.build(m, th)  # (what _patch does with full arrays)
+        fresh = ex.build(m, th)
+        order = np.argsort(kept.dst)
+        for a, b in zip(kept, fresh, strict=True):
+            np.testing.assert_array_equal(np.asarray(a)[order], b)
+        assert np.all(kept.slot[kept.dst] == np.arange(kept.n))
+        assert np.count_nonzero(kept.slot >= 0) == kept.n
+        x = np.where(m == 1, rng.normal(size=padded), 0.0)
+        dense, sparse = x.copy(), x.copy()
+        co.extrapolate_into_blocked_ser(dense, m, th)
+        ex.apply(sparse, kept)
+        np.testing.assert_array_equal(sparse, dense)
+
+
+def test_kept_extrapolation_reports_full_arrays():
+    from psf_gym.poisson import _extrap as ex
+
+    m = np.zeros((22, 22, 22), np.uint8)
+    m[10, 10, 10] = 1  # one free cell: six listed neighbours, room for 2 * 6 + 256
+    th = np.ones((6, 22, 22, 22))
+    kept = ex.KeptExtrapolation.build(m, th)
+    assert kept.n == 6
+    i, j, k = np.indices((20, 20, 20))
+    m[1:-1, 1:-1, 1:-1] = (i + j + k) % 2  # a checkerboard: every blocked cell is listed
+    assert not kept.update(m, th, np.argwhere(np.ones((20, 20, 20), bool)))
+
+
 def test_parallel_kernels_agree_with_serial():
     """2 threads (parallel sweeps, prange reductions) vs 1: same iteration, same answer."""
     import numba

@@ -129,3 +129,122 @@ def apply_level(level) -> None:
     elif ext is None:
         ext = build(level.m, level.th)
     apply(level.x, ext)
+
+
+class KeptExtrapolation:
+    """:class:`Extrapolation` lists kept exact through hierarchy patches, in no fixed order.
+
+    Each entry writes its own blocked cell and reads only free ones, so the entries commute:
+    any order gives the reference's result bitwise. A patch (:func:`._patch.patch_levels`)
+    then re-derives only the entries of the cells whose mask or ``θ`` changed and of their
+    face neighbours (:meth:`update`), instead of the dense first application and a rebuild
+    that every patch cost before (100³ moving scene, level 1: ~11,000 entries, 0.06 ms to
+    apply against 0.28 ms dense). Removed entries are filled from the end of the arrays;
+    ``slot`` maps a flat padded cell to its entry (-1: none).
+
+    Attributes:
+        n: Number of live entries (the first ``n`` rows of the arrays).
+    """
+
+    __slots__ = ("_dst", "_src", "_w", "_cnt", "slot", "n")
+
+    def __init__(self, ext: Extrapolation, size: int) -> None:
+        k = len(ext.dst)
+        cap = 2 * k + 256
+        self._dst = np.zeros(cap, np.int64)
+        self._src = np.zeros((cap, 6), np.int64)
+        self._w = np.zeros((cap, 6))
+        self._cnt = np.zeros(cap)
+        self._dst[:k], self._src[:k], self._w[:k], self._cnt[:k] = ext
+        self.slot = np.full(size, -1, np.int64)
+        self.slot[ext.dst] = np.arange(k)
+        self.n = k
+
+    @classmethod
+    def build(cls, m: np.ndarray, th: np.ndarray) -> KeptExtrapolation:
+        """Lists of the padded mask ``m`` and boundary distances ``th`` (as :func:`build`)."""
+        return cls(build(m, th), m.size)
+
+    @property
+    def dst(self) -> np.ndarray:
+        return self._dst[: self.n]
+
+    @property
+    def src(self) -> np.ndarray:
+        return self._src[: self.n]
+
+    @property
+    def w(self) -> np.ndarray:
+        return self._w[: self.n]
+
+    @property
+    def cnt(self) -> np.ndarray:
+        return self._cnt[: self.n]
+
+    def __iter__(self):
+        return iter((self.dst, self.src, self.w, self.cnt))
+
+    def update(self, m: np.ndarray, th: np.ndarray, cells: np.ndarray) -> bool:
+        """Re-derive the entries of ``cells`` ((k, 3) unpadded) and their face neighbours
+        from the current ``m`` and ``th``; False when the arrays are full (rebuild then)."""
+        cells = np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 3)
+        n = _update(m, th, cells, self._dst, self._src, self._w, self._cnt, self.slot, self.n)
+        if n < 0:
+            return False
+        self.n = int(n)
+        return True
+
+
+@njit(cache=True, fastmath=False)
+def _update(m, th, cells, dst, src, w, cnt, slot, n):
+    n0, n1, n2 = m.shape
+    cap = dst.shape[0]
+    for c in range(cells.shape[0]):
+        for d in range(7):  # the cell, then its face neighbours
+            i, j, l = cells[c, 0] + 1, cells[c, 1] + 1, cells[c, 2] + 1
+            if d > 0:
+                a, step = (d - 1) // 2, 1 if d & 1 == 0 else -1
+                i += step if a == 0 else 0
+                j += step if a == 1 else 0
+                l += step if a == 2 else 0
+            if i < 0 or j < 0 or l < 0 or i >= n0 or j >= n1 or l >= n2:
+                continue
+            f = (i * n1 + j) * n2 + l
+            e = slot[f]
+            k = 0
+            if m[i, j, l] == 0:
+                # The reference's neighbour order (_plane): axis 0, 1, 2, minus side first.
+                for a in range(3):
+                    for sg in range(2):
+                        step = 1 if sg else -1
+                        ci = i + step if a == 0 else i
+                        cj = j + step if a == 1 else j
+                        ck = l + step if a == 2 else l
+                        if ci < 0 or cj < 0 or ck < 0 or ci >= n0 or cj >= n1 or ck >= n2:
+                            continue
+                        if m[ci, cj, ck] == 0:
+                            continue
+                        if k == 0 and e < 0:
+                            if n == cap:
+                                return -1
+                            e = n
+                            slot[f] = e
+                            n += 1
+                        src[e, k] = (ci * n1 + cj) * n2 + ck
+                        w[e, k] = 1.0 - 1.0 / th[2 * a + (1 - sg), ci, cj, ck]
+                        k += 1
+            if k:
+                dst[e] = f
+                cnt[e] = k
+                for s in range(k, 6):
+                    src[e, s] = 0
+                    w[e, s] = 0.0
+            elif e >= 0:  # no longer listed: the last entry takes its place
+                n -= 1
+                if e != n:
+                    dst[e], cnt[e] = dst[n], cnt[n]
+                    for s in range(6):
+                        src[e, s], w[e, s] = src[n, s], w[n, s]
+                    slot[dst[e]] = e
+                slot[f] = -1
+    return n

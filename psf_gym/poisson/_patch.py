@@ -32,6 +32,7 @@ import numpy as np
 from numba import njit, prange
 
 from psf_gym.poisson import _coarsen as co
+from psf_gym.poisson import _extrap as ex
 from psf_gym.poisson.level import set_lists
 
 
@@ -151,7 +152,21 @@ def patch_levels(levels: list, cells: np.ndarray) -> bool:
         fn = _coefficients_par if nc >= PARALLEL_MIN_CELLS else _coefficients_ser
         fn(parent.m, parent.th, not parent.coarse, coarse.m, coarse.th, coarse.d, coarse.dinv,
            coefs, nc, moved)
-        set_lists(parent, coarse)
-        # The next level's changed cells: those whose mask or θ changed.
+        # The cells whose mask or θ changed: what this level's extrapolation lists and the
+        # next level's coefficients read.
         src = np.concatenate([changed[:nch], coefs[:nc][moved.view(bool)]])
+        _patch_lists(parent, coarse, src)
     return True
+
+
+def _patch_lists(parent, coarse, cells: np.ndarray) -> None:
+    """After a level's patch at ``cells``: its fold lists deferred as after a rebuild, its
+    extrapolation lists updated there (:class:`._extrap.KeptExtrapolation`; built in full
+    at the first patch after a rebuild, or when their arrays fill up)."""
+    ext = coarse.ext
+    set_lists(parent, coarse, ext=False)
+    if isinstance(ext, ex.Extrapolation):  # built for the masks before this patch
+        ext = ex.KeptExtrapolation(ext, coarse.m.size)
+    if not (isinstance(ext, ex.KeptExtrapolation) and ext.update(coarse.m, coarse.th, cells)):
+        ext = ex.KeptExtrapolation.build(coarse.m, coarse.th)
+    coarse.ext = ext

@@ -227,28 +227,32 @@ def residual_norm2(x, m, b, bc, const, inv_s2, c6):
 def _prolong_plane(x, m, ec, i, assign):
     # Cell-centred trilinear weights 3/4, 1/4 per axis, as in ``_stencil``: E[q] (k = 2q) is the
     # lower child of coarse padded q + 1 (far parent q); O[p] (k = 2p - 1) the upper child of p.
+    # The weights and the blended row are in x's type: a float32 level interpolates in
+    # float32 (8 SIMD lanes; float64 literals would promote every product to 4 lanes).
     ci = (i + 1) // 2
     ni = ci - 1 if (i & 1) else ci + 1
     nc2 = ec.shape[2]
     nh = x.shape[3] - 1
-    row = np.empty(nc2)
+    row = np.empty(nc2, dtype=x.dtype)
+    w3 = x.dtype.type(0.75)
+    w1 = x.dtype.type(0.25)
     for j in range(1, x.shape[2] - 1):
         cj = (j + 1) // 2
         nj = cj - 1 if (j & 1) else cj + 1
         for q in range(nc2):
-            row[q] = 0.75 * (0.75 * ec[ci, cj, q] + 0.25 * ec[ci, nj, q]) + 0.25 * (
-                0.75 * ec[ni, cj, q] + 0.25 * ec[ni, nj, q]
+            row[q] = w3 * (w3 * ec[ci, cj, q] + w1 * ec[ci, nj, q]) + w1 * (
+                w3 * ec[ni, cj, q] + w1 * ec[ni, nj, q]
             )
         if assign:  # x = P ec: a correction solve's first step from e = 0, no zeroing pass
             for q in range(nh):
-                x[0, i, j, q] = m[0, i, j, q] * (0.75 * row[q + 1] + 0.25 * row[q])
+                x[0, i, j, q] = m[0, i, j, q] * (w3 * row[q + 1] + w1 * row[q])
             for p in range(1, nh + 1):
-                x[1, i, j, p] = m[1, i, j, p] * (0.75 * row[p] + 0.25 * row[p + 1])
+                x[1, i, j, p] = m[1, i, j, p] * (w3 * row[p] + w1 * row[p + 1])
             continue
         for q in range(nh):
-            x[0, i, j, q] += m[0, i, j, q] * (0.75 * row[q + 1] + 0.25 * row[q])
+            x[0, i, j, q] += m[0, i, j, q] * (w3 * row[q + 1] + w1 * row[q])
         for p in range(1, nh + 1):
-            x[1, i, j, p] += m[1, i, j, p] * (0.75 * row[p] + 0.25 * row[p + 1])
+            x[1, i, j, p] += m[1, i, j, p] * (w3 * row[p] + w1 * row[p + 1])
 
 
 @njit(parallel=True, cache=True, fastmath=False)

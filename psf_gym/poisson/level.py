@@ -68,7 +68,8 @@ class Level:
         self.th = np.ones((6, *padded)) if coarse else st.dummy_rhs()[None]
         self.nfree = 0
         self.parallel = int(np.prod(shape)) >= PARALLEL_MIN_CELLS
-        self.ext: ex.Extrapolation | None = None  # coarse levels, set by Hierarchy.build
+        # coarse levels, set by Hierarchy.build (Deferred, Extrapolation or KeptExtrapolation)
+        self.ext = None
         self.fold = None  # coarse levels: residual fold lists (._fold), set with ``ext``
         self.mark: np.ndarray | None = None  # coarse levels: ._patch scratch, on first use
 
@@ -135,15 +136,17 @@ class Level:
         wk.relax_around(self.x, self.m, b, bc, const, self.s2, idx, count)
 
 
-def set_lists(parent: Level, coarse: Level) -> None:
-    """Give ``coarse`` the extrapolation and fold lists of its current masks:
-    :class:`._planes.Deferred`, with :data:`DENSE_FIRST` (parallel levels) or
+def set_lists(parent: Level, coarse: Level, ext: bool = True) -> None:
+    """Give ``coarse`` the extrapolation (unless not ``ext``) and fold lists of its current
+    masks: :class:`._planes.Deferred`, with :data:`DENSE_FIRST` (parallel levels) or
     :data:`DENSE_FIRST_SERIAL` (small ones) dense applications first; built now when that
     count is 0."""
     dense = DENSE_FIRST if coarse.parallel else DENSE_FIRST_SERIAL
     if dense > 0:
-        coarse.ext = Deferred(dense)
+        if ext:
+            coarse.ext = Deferred(dense)
         coarse.fold = Deferred(dense, parent.m)
     else:
-        coarse.ext = ex.build(coarse.m, coarse.th)
+        if ext:
+            coarse.ext = ex.build(coarse.m, coarse.th)
         coarse.fold = build_fold(parent.m, coarse.m)

@@ -146,7 +146,7 @@ class KeptExtrapolation:
         n: Number of live entries (the first ``n`` rows of the arrays).
     """
 
-    __slots__ = ("_dst", "_src", "_w", "_cnt", "slot", "n")
+    __slots__ = ("_cnt", "_dst", "_src", "_w", "n", "slot")
 
     def __init__(self, ext: Extrapolation, size: int) -> None:
         k = len(ext.dst)

@@ -46,8 +46,12 @@ MAX_WORK = 0.5
 ROW_LISTS_WORK = 4
 """The shell is listed row by row (:func:`shell_lists`) while the changed cells' balls hold at
 most this many times the cell cap together, else breadth first (:func:`dilate`)."""
-PARALLEL_MIN_FREE = 65536
-"""Shells with at least this many free cells relax on all threads (:func:`sor_passes`)."""
+PARALLEL_MIN_FREE = 4096
+"""Shells with at least this many free cells relax on all threads (:func:`sor_passes`). The
+loose update's shells in the 100³ moving scene hold 3,500-17,000 free cells (median 13,500);
+there, 2 threads took 0.26 ms per relaxation against 0.48 ms on one (medians over ~600 steps,
+same process, session 13; the former threshold, 65,536, kept them serial). On a synthetic
+list of scattered cells, 2 threads cost as much as one from 2,000 cells up to 20,000."""
 LOOSE_RADIUS = 6
 LOOSE_PASSES = 4
 """Shell of the loose warm update (:func:`.mixed.solve_loose`, ``tol`` >= 1e-3: the moving-scene

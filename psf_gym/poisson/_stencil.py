@@ -200,24 +200,27 @@ def _prolong_plane(x, m, ec, i):
     # Cell-centred trilinear interpolation: weights 3/4 (own parent) and 1/4 (next parent on
     # the child's side) per axis. The (i, j) blend of four coarse rows is formed once per fine
     # row, then the k blend is two stride-2 passes.
+    # (Weights and blend in x's type, as in ``_split._prolong_plane``.)
     ci = (i + 1) // 2
     ni = ci - 1 if (i & 1) else ci + 1
     nc2 = ec.shape[2]
-    row = np.empty(nc2)
+    row = np.empty(nc2, dtype=x.dtype)
+    w3 = x.dtype.type(0.75)
+    w1 = x.dtype.type(0.25)
     n2 = x.shape[2] - 2
     for j in range(1, x.shape[1] - 1):
         cj = (j + 1) // 2
         nj = cj - 1 if (j & 1) else cj + 1
         for q in range(nc2):
-            row[q] = 0.75 * (0.75 * ec[ci, cj, q] + 0.25 * ec[ci, nj, q]) + 0.25 * (
-                0.75 * ec[ni, cj, q] + 0.25 * ec[ni, nj, q]
+            row[q] = w3 * (w3 * ec[ci, cj, q] + w1 * ec[ci, nj, q]) + w1 * (
+                w3 * ec[ni, cj, q] + w1 * ec[ni, nj, q]
             )
         for q in range(1, nc2 - 1):
             k = 2 * q - 1  # odd padded k: lower child, neighbour parent q - 1
-            x[i, j, k] += m[i, j, k] * (0.75 * row[q] + 0.25 * row[q - 1])
+            x[i, j, k] += m[i, j, k] * (w3 * row[q] + w1 * row[q - 1])
             k += 1
             if k <= n2:
-                x[i, j, k] += m[i, j, k] * (0.75 * row[q] + 0.25 * row[q + 1])
+                x[i, j, k] += m[i, j, k] * (w3 * row[q] + w1 * row[q + 1])
 
 
 @njit(parallel=True, cache=True, fastmath=False)

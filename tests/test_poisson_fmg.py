@@ -91,3 +91,53 @@ def test_more_fine_sweeps_converge_faster(monkeypatch):
         monkeypatch.setattr(multigrid, "NU_FINE", nu)
         counts[nu] = solve(free, s, tol=1e-8).iterations
     assert counts[multigrid.NU_FINE] < counts[1]
+
+
+def test_fused_small_level_cycles_change_no_bit(monkeypatch):
+    """The compiled V-cycle of the small levels (multigrid.FUSED_FROM) gives bitwise the
+    answers, residuals and cycle counts of the Python recursion: cold, loose warm and tight
+    warm solves of a moving sphere (levels 64, 32, 16, 8, 4: fused from 8³ down)."""
+    from psf_gym.poisson import _small_cycle, _threads, multigrid
+    from psf_gym.poisson import hierarchy as hierarchy_mod
+
+    monkeypatch.setattr(_threads, "_mode", _threads.get_threads())  # (same sums both runs)
+    n = 64
+    c = (np.arange(n) + 0.5) / n
+    x, y, z = np.meshgrid(c, c, c, indexing="ij")
+    inner = np.zeros((n, n, n), dtype=bool)
+    inner[1:-1, 1:-1, 1:-1] = True
+    masks = [inner & ((x - 0.3 - k / n) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2 > 0.12**2)
+             for k in range(4)]
+    calls = []
+    v_cycle = _small_cycle.v_cycle
+    monkeypatch.setattr(_small_cycle, "v_cycle", lambda *a: calls.append(len(a[0])) or
+                        v_cycle(*a))
+
+    def run():
+        hierarchy_mod.invalidate_cache()
+        out = [solve(masks[0], 2.0 / n, tol=1e-8)]
+        for free in masks[1:]:
+            out.append(solve(free, 2.0 / n, tol=3e-3, initial=out[-1]))
+        out.append(solve(masks[0], 2.0 / n, tol=1e-4, initial=out[-1].h))
+        return out
+
+    fused = run()
+    assert calls and set(calls) == {2}  # levels 3 and 4 (8³, 4³)
+    monkeypatch.setattr(multigrid, "FUSED_FROM", 99)
+    calls.clear()
+    for a, b in zip(fused, run(), strict=True):
+        np.testing.assert_array_equal(a.h, b.h)
+        assert (a.residual, a.iterations) == (b.residual, b.iterations)
+    assert not calls
+
+
+def test_small_cycle_fuses_only_serial_coarse_levels():
+    from psf_gym.poisson import _small_cycle
+    from psf_gym.poisson.hierarchy import Hierarchy
+
+    hier = Hierarchy((80, 80, 80))
+    free = np.ones((80, 80, 80), dtype=bool)
+    hier.build(free, 0.025)
+    levels = hier.levels
+    assert levels[1].parallel and not _small_cycle.fusable(levels[1:])
+    assert _small_cycle.fusable(levels[2:]) and not _small_cycle.fusable(levels[:2])

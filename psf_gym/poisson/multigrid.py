@@ -27,13 +27,11 @@ import math
 import numpy as np
 
 from psf_gym.errors import SolverError
-from psf_gym.poisson import _small_cycle as small
 from psf_gym.poisson import mixed
 from psf_gym.poisson._problem import Problem, worse_than_none
 from psf_gym.poisson._threads import refresh as refresh_threads
 from psf_gym.poisson._warm_start import load_warm_start, patch_mask, windowed_or_composite_enabled
 from psf_gym.poisson.hierarchy import Hierarchy, Level, get_hierarchy
-from psf_gym.poisson.level import FOLD_WEIGHT
 from psf_gym.poisson.sor import box_optimal_omega, check_omega
 from psf_gym.poisson.split_level import SplitFine
 
@@ -75,10 +73,6 @@ SHELL = True
 cells before the cycles (:mod:`._shell`) instead of one Gauss-Seidel pass next to them."""
 COARSEST_SWEEPS = 24
 """Box-optimal SOR sweeps on a coarsest level of <= 64 cells (error reduction > 1e-6)."""
-FUSED_FROM = 3
-"""The V-cycles from this level down run as one compiled call when those levels are all
-serial (:mod:`._small_cycle`: bitwise the recursion below; 100³: 13³, 7³, 4³). Level 2 keeps
-the recursion: its precomputed lists apply ~5x faster than the dense kernels the call uses."""
 
 
 def _coarsest_solve(lev: Level) -> None:
@@ -98,11 +92,6 @@ def _correction_cycle(levels: list[Level], l: int, omega: float) -> None:
     lev = levels[l]
     if l == len(levels) - 1:
         _coarsest_solve(lev)
-        return
-    if l >= FUSED_FROM and small.fusable(levels[l:]):
-        last = levels[-1]
-        small.v_cycle(levels[l:], omega, NU_PRE, NU_POST,
-                      max(COARSEST_SWEEPS, 4 * max(last.shape)), FOLD_WEIGHT)
         return
     lev.x.fill(0.0)
     lev.sweep(lev.b, 0.0, False, omega, NU_PRE)

@@ -6,8 +6,10 @@ rounds' ratios. Dynamic scene: the whole per-step
 pipeline (occupancy + buffer + warm Poisson update + interior grading and ∂h/∂t + QP)
 broken down by stage, at the 100³ grid with ε = 0.1 for several warm tolerances (same run,
 ratio against 1e-4, the wrapper's default before session 6; with the largest error of the
-warm h against a tight solve of the same free set, relative to max h), with the loose update
-restricting its whole start residual instead of carrying the last restriction over
+warm h against a tight solve of the same free set, relative to max h), with session 12's
+coarse lists and shell threads (``lists12``: extrapolation lists deferred again after every
+hierarchy patch instead of kept, the shell serial below 65,536 free cells), with the loose
+update restricting its whole start residual instead of carrying the last restriction over
 (``mixed.CARRY_RESTRICTION = False``, session 8's), with session 7's warm
 start (a float64 base with float32 corrections instead of the float32 loose update of
 ``psf_gym.poisson.mixed.solve_loose``: ``mixed.LOOSE = False``), with session 6's (the
@@ -50,7 +52,8 @@ from psf_gym.interior import (
     extend_interior_into,
 )
 from psf_gym.layer_labels import LayerLabels
-from psf_gym.poisson import _shell, local, mixed, multigrid, solve
+from psf_gym.poisson import _patch, _shell, local, mixed, multigrid, solve
+from psf_gym.poisson.level import set_lists
 from psf_gym.wrappers import PSFSafetyWrapper
 from psf_gym.wrappers.psf_safety import WARM_TOL
 
@@ -94,35 +97,46 @@ def static_throughput(steps: int, repeats: int) -> dict:
 
 @contextmanager
 def _warm_start(variant: tuple | None):
-    """Temporarily switch to an earlier warm start ``(windows, shell, loose, carry)``: the
-    windowed update on/off, the shell relaxation's (radius, passes, ω) or None for no shell,
-    the float32 loose warm update (``mixed.LOOSE``) on/off, and the carried-over restriction
-    of the loose update (``mixed.CARRY_RESTRICTION``) on/off; ``variant`` None keeps the
-    solver's defaults."""
+    """Temporarily switch to an earlier warm start ``(windows, shell, loose, carry[,
+    lists12])``: the windowed update on/off, the shell relaxation's (radius, passes, ω) or
+    None for no shell, the float32 loose warm update (``mixed.LOOSE``) on/off, the
+    carried-over restriction of the loose update (``mixed.CARRY_RESTRICTION``) on/off, and
+    (``lists12``) session 12's coarse lists and shell threads: each hierarchy patch defers the
+    extrapolation lists again (dense first use) instead of updating the kept ones, and the
+    shell relaxes on one thread below 65,536 free cells; ``variant`` None keeps the solver's
+    defaults."""
     if variant is None:
         yield
         return
-    windows, shell, loose, carry = variant
+    windows, shell, loose, carry = variant[:4]
+    lists12 = len(variant) > 4 and variant[4]
     saved = (local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA,
-             mixed.LOOSE, mixed.CARRY_RESTRICTION)
+             mixed.LOOSE, mixed.CARRY_RESTRICTION, _shell.PARALLEL_MIN_FREE,
+             _patch._patch_lists)
     local.ENABLED, multigrid.SHELL, mixed.LOOSE = windows, shell is not None, loose
     mixed.CARRY_RESTRICTION = carry
     if shell is not None:
         _shell.RADIUS, _shell.PASSES, _shell.OMEGA = shell
+    if lists12:
+        _shell.PARALLEL_MIN_FREE = 65536
+        _patch._patch_lists = lambda parent, coarse, cells: set_lists(parent, coarse)
     try:
         yield
     finally:
         (local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA,
-         mixed.LOOSE, mixed.CARRY_RESTRICTION) = saved
+         mixed.LOOSE, mixed.CARRY_RESTRICTION, _shell.PARALLEL_MIN_FREE,
+         _patch._patch_lists) = saved
 
 
-BASELINES = {"nocarry": (False, (8, 6, 1.3), True, False),
+BASELINES = {"lists12": (False, (8, 6, 1.3), True, True, True),
+             "nocarry": (False, (8, 6, 1.3), True, False),
              "session7": (False, (8, 6, 1.3), False, False),
              "session6": (True, (6, 10, 1.4), False, False),
              "noshell": (True, None, False, False)}
-"""Earlier warm starts timed in the same run: the loose update restricting its whole start
-residual (session 8's, on this session's field and shell code), session 7's default (the
-float64 base with a float32 correction), session 6's, session 5's (no shell)."""
+"""Earlier warm starts timed in the same run: session 12's coarse lists and shell threads
+(the default warm start otherwise), the loose update restricting its whole start residual
+(session 8's, on this session's field and shell code), session 7's default (the float64 base
+with a float32 correction), session 6's, session 5's (no shell)."""
 
 
 def _dynamic_rows(resolution: float, eps: float, steps: int, warm_tol: float,

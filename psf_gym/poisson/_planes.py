@@ -10,7 +10,9 @@ level 1 once, where building them cost ~3x the dense kernel (100³ moving scene:
 ms to build against 0.28 + 0.14 ms dense). :class:`Deferred` stands in for them after a build
 and lets the first application run the dense reference kernel (bitwise the same result);
 solves that will apply them several times build them up front
-(``Hierarchy.build_lists``).
+(``Hierarchy.build_lists``). After a hierarchy patch only the fold lists are deferred again:
+the extrapolation lists are updated where the patch changed the level
+(:class:`._extrap.KeptExtrapolation`).
 """
 
 from __future__ import annotations

@@ -167,26 +167,32 @@ class KeptExtrapolation:
 
     @property
     def dst(self) -> np.ndarray:
+        """(n,) live entries' blocked cells (views, as :attr:`Extrapolation.dst`)."""
         return self._dst[: self.n]
 
     @property
     def src(self) -> np.ndarray:
+        """(n, 6) their free face neighbours."""
         return self._src[: self.n]
 
     @property
     def w(self) -> np.ndarray:
+        """(n, 6) the neighbours' weights."""
         return self._w[: self.n]
 
     @property
     def cnt(self) -> np.ndarray:
+        """(n,) the mean's divisors."""
         return self._cnt[: self.n]
 
     def __iter__(self):
+        """(dst, src, w, cnt), as an :class:`Extrapolation` unpacks."""
         return iter((self.dst, self.src, self.w, self.cnt))
 
     def update(self, m: np.ndarray, th: np.ndarray, cells: np.ndarray) -> bool:
         """Re-derive the entries of ``cells`` ((k, 3) unpadded) and their face neighbours
-        from the current ``m`` and ``th``; False when the arrays are full (rebuild then)."""
+        from the current ``m`` and ``th``. False when the arrays are full: the lists are then
+        partly updated and must be rebuilt (:meth:`build`)."""
         cells = np.ascontiguousarray(cells, dtype=np.int64).reshape(-1, 3)
         n = _update(m, th, cells, self._dst, self._src, self._w, self._cnt, self.slot, self.n)
         if n < 0:

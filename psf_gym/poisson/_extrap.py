@@ -36,31 +36,41 @@ class Extrapolation(NamedTuple):
 
 
 @njit(inline="always")
+def _sources(m, th, i, j, l, src, w, row, fill):
+    # The free face neighbours of cell (i, j, l), in the reference's order (axis 0, 1, 2,
+    # minus side first); with ``fill`` written into src[row], w[row] from slot 0 on. Returns
+    # their number.
+    n0, n1, n2 = m.shape
+    c = 0
+    for a in range(3):
+        for sg in range(2):
+            step = 1 if sg else -1
+            ci = i + step if a == 0 else i
+            cj = j + step if a == 1 else j
+            ck = l + step if a == 2 else l
+            if ci < 0 or cj < 0 or ck < 0 or ci >= n0 or cj >= n1 or ck >= n2:
+                continue
+            if m[ci, cj, ck] == 0:
+                continue
+            if fill:
+                d = 2 * a + (1 - sg)  # the face of C that sees N
+                src[row, c] = (ci * n1 + cj) * n2 + ck
+                w[row, c] = 1.0 - 1.0 / th[d, ci, cj, ck]
+            c += 1
+    return c
+
+
+@njit(inline="always")
 def _plane(m, th, i, k, dst, src, w, cnt, fill):
     # Blocked cells of plane i next to free ones, in C order; with ``fill`` also written from
     # slot k on. Returns the number of such cells in the plane.
-    n0, n1, n2 = m.shape
+    n1, n2 = m.shape[1], m.shape[2]
     start = k
     for j in range(n1):
         for l in range(n2):
             if m[i, j, l]:
                 continue
-            c = 0
-            for a in range(3):
-                for sg in range(2):
-                    step = 1 if sg else -1
-                    ci = i + step if a == 0 else i
-                    cj = j + step if a == 1 else j
-                    ck = l + step if a == 2 else l
-                    if ci < 0 or cj < 0 or ck < 0 or ci >= n0 or cj >= n1 or ck >= n2:
-                        continue
-                    if m[ci, cj, ck] == 0:
-                        continue
-                    if fill:
-                        d = 2 * a + (1 - sg)  # the face of C that sees N
-                        src[k, c] = (ci * n1 + cj) * n2 + ck
-                        w[k, c] = 1.0 - 1.0 / th[d, ci, cj, ck]
-                    c += 1
+            c = _sources(m, th, i, j, l, src, w, k, fill)
             if c:
                 if fill:
                     dst[k] = (i * n1 + j) * n2 + l
@@ -205,6 +215,7 @@ class KeptExtrapolation:
 def _update(m, th, cells, dst, src, w, cnt, slot, n):
     n0, n1, n2 = m.shape
     cap = dst.shape[0]
+    srow, wrow = np.zeros((1, 6), np.int64), np.zeros((1, 6))
     for c in range(cells.shape[0]):
         for d in range(7):  # the cell, then its face neighbours
             i, j, l = cells[c, 0] + 1, cells[c, 1] + 1, cells[c, 2] + 1
@@ -217,34 +228,19 @@ def _update(m, th, cells, dst, src, w, cnt, slot, n):
                 continue
             f = (i * n1 + j) * n2 + l
             e = slot[f]
-            k = 0
-            if m[i, j, l] == 0:
-                # The reference's neighbour order (_plane): axis 0, 1, 2, minus side first.
-                for a in range(3):
-                    for sg in range(2):
-                        step = 1 if sg else -1
-                        ci = i + step if a == 0 else i
-                        cj = j + step if a == 1 else j
-                        ck = l + step if a == 2 else l
-                        if ci < 0 or cj < 0 or ck < 0 or ci >= n0 or cj >= n1 or ck >= n2:
-                            continue
-                        if m[ci, cj, ck] == 0:
-                            continue
-                        if k == 0 and e < 0:
-                            if n == cap:
-                                return -1
-                            e = n
-                            slot[f] = e
-                            n += 1
-                        src[e, k] = (ci * n1 + cj) * n2 + ck
-                        w[e, k] = 1.0 - 1.0 / th[2 * a + (1 - sg), ci, cj, ck]
-                        k += 1
+            k = 0 if m[i, j, l] else _sources(m, th, i, j, l, srow, wrow, 0, True)
             if k:
+                if e < 0:
+                    if n == cap:
+                        return -1
+                    e = n
+                    slot[f] = e
+                    n += 1
                 dst[e] = f
                 cnt[e] = k
-                for s in range(k, 6):
-                    src[e, s] = 0
-                    w[e, s] = 0.0
+                for s in range(6):  # unused slots: ghost corner 0 with weight 0
+                    src[e, s] = srow[0, s] if s < k else 0
+                    w[e, s] = wrow[0, s] if s < k else 0.0
             elif e >= 0:  # no longer listed: the last entry takes its place
                 n -= 1
                 if e != n:

@@ -82,6 +82,19 @@ class Shape(ABC):
         lo, hi = self.aabb()
         return 0.5 * (lo + hi), 0.5 * float(np.linalg.norm(hi - lo))
 
+    @classmethod
+    def _validated(cls, **fields) -> Shape:
+        """The shape with ``fields`` as given, skipping ``__post_init__``'s checks: for callers
+        that validated them in bulk (finite float64 arrays of the right shapes, radii and
+        half-extents > 0, proper rotations), e.g. the environments' per-step geom shapes
+        (:class:`psf_gym.envs.obstacle_sim.GeomShapes`). Arrays are frozen, not copied."""
+        obj = object.__new__(cls)
+        for name, value in fields.items():
+            if isinstance(value, np.ndarray):
+                value.setflags(write=False)
+            object.__setattr__(obj, name, value)
+        return obj
+
     @cached_property
     def _kernel_data(self) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
         # Shapes are immutable, so the packed form, AABB and bounding ball are computed once.

@@ -28,19 +28,12 @@ import numba as nb
 import numpy as np
 
 from psf_gym.errors import InvalidParameterError
+from psf_gym.first_free import _touches_blocked
 from psf_gym.layer_labels import LayerLabels, _layers, _layers_x, _layers_yz
 from psf_gym.poisson._threads import kernel_threads
 
 #: Occupied layers [cells] that get a negative value; deeper cells keep the last one.
 INTERIOR_LAYERS = 8
-
-
-@nb.njit(inline="always")
-def _touches_blocked(free, i, j, k):
-    nx, ny, nz = free.shape
-    return ((i > 0 and not free[i - 1, j, k]) or (i < nx - 1 and not free[i + 1, j, k])
-            or (j > 0 and not free[i, j - 1, k]) or (j < ny - 1 and not free[i, j + 1, k])
-            or (k > 0 and not free[i, j, k - 1]) or (k < nz - 1 and not free[i, j, k + 1]))
 
 
 @nb.njit(parallel=True, cache=True, boundscheck=False)
@@ -185,12 +178,13 @@ def extend_interior(h: np.ndarray, free: np.ndarray, layers: int = INTERIOR_LAYE
             "not overlap h")
     # All cores only while the machine is otherwise idle (see psf_gym.poisson._threads).
     with kernel_threads():
-        slope = float(_first_free_mean(h, free.view(np.uint8)))
         if labels is None:
+            slope = float(_first_free_mean(h, free.view(np.uint8)))
             label = np.empty(h.shape, dtype=np.int16)
             _layers(free, int(layers) + 1, label)
         else:
             label = labels.labels(free, int(layers) + 1)
+            slope = labels.first_free_mean(h)  # (the same bits, from the kept layer lists)
         _fill(h, label, max(slope, 0.0), int(layers), out)
     return out
 
@@ -220,10 +214,11 @@ def extend_interior_into(h: np.ndarray, free: np.ndarray, layers: int, out: np.n
         if a.shape != h.shape:
             raise InvalidParameterError(f"{name} has shape {a.shape}, h has shape {h.shape}")
     with kernel_threads():
-        slope = max(float(_first_free_mean(h, free.view(np.uint8))), 0.0)
         if labels is not None:
             label = labels.labels(free, int(layers) + 1)
+            slope = max(labels.first_free_mean(h), 0.0)
             return int(_fill_counting(h, label, slope, int(layers), out))
+        slope = max(float(_first_free_mean(h, free.view(np.uint8))), 0.0)
         label = np.empty(h.shape, dtype=np.int16)
         _layers_x(free, int(layers) + 1, label)
         return int(_layers_fill(label, h, int(layers), slope, out))

@@ -28,6 +28,7 @@ import numpy as np
 
 from psf_gym._mask_diff import differing_planes
 from psf_gym.errors import InvalidParameterError
+from psf_gym.first_free import FirstFreeRows
 
 FULL_FRACTION = 0.5
 """Largest box (fraction of the grid's cells) that is updated instead of recomputed."""
@@ -122,9 +123,10 @@ def _layers(free, cap, label):
 
 
 @nb.njit(parallel=True, cache=True, boundscheck=False)
-def _plane_extents(a, b, planes, ext):
+def _plane_extents(a, b, planes, ext, rows):
     """``ext[n]`` = (j0, j1, k0, k1), the inclusive extent of the differing cells of plane
-    ``planes[n]`` of the uint8 masks ``a`` and ``b`` (j1 = -1: none)."""
+    ``planes[n]`` of the uint8 masks ``a`` and ``b`` (j1 = -1: none); ``rows[i, j]`` = 1 for
+    each differing row of those planes (other entries untouched)."""
     ny, nz = a.shape[1], a.shape[2]
     for n in nb.prange(planes.shape[0]):
         i = planes[n]
@@ -135,6 +137,7 @@ def _plane_extents(a, b, planes, ext):
             for k in range(nz):
                 d |= ra[k] ^ rb[k]
             if d:
+                rows[i, j] = 1
                 j0, j1 = min(j0, j), j
                 for k in range(nz):
                     if ra[k] != rb[k]:
@@ -143,17 +146,26 @@ def _plane_extents(a, b, planes, ext):
         ext[n, 0], ext[n, 1], ext[n, 2], ext[n, 3] = j0, j1, k0, k1
 
 
-def _changed_box(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
-    """Half-open bounding box ``(lo (3,), hi (3,))`` of the cells where the bool masks ``a``
-    and ``b`` (same shape, C-contiguous) differ, or None if they are equal."""
+def _changed(a: np.ndarray, b: np.ndarray):
+    """Where the bool masks ``a`` and ``b`` (same shape, C-contiguous) differ: None if
+    nowhere, else ``(lo (3,), hi (3,))``, the half-open bounding box of the differing cells,
+    the differing i-planes (ascending) and the (nx, ny) uint8 flags of the differing rows."""
     planes = np.flatnonzero(differing_planes(a, b))
     if planes.size == 0:
         return None
     ext = np.empty((planes.size, 4), dtype=np.int64)
-    _plane_extents(a.view(np.uint8), b.view(np.uint8), planes, ext)
+    rows = np.zeros(a.shape[:2], dtype=np.uint8)
+    _plane_extents(a.view(np.uint8), b.view(np.uint8), planes, ext, rows)
     lo = np.array([planes[0], ext[:, 0].min(), ext[:, 2].min()], dtype=np.int64)
     hi = np.array([planes[-1] + 1, ext[:, 1].max() + 1, ext[:, 3].max() + 1], dtype=np.int64)
-    return lo, hi
+    return (lo, hi), planes, rows
+
+
+def _changed_box(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    """Half-open bounding box ``(lo (3,), hi (3,))`` of the cells where the bool masks ``a``
+    and ``b`` (same shape, C-contiguous) differ, or None if they are equal."""
+    diff = _changed(a, b)
+    return None if diff is None else diff[0]
 
 
 @nb.njit(parallel=True, cache=True, boundscheck=False)
@@ -192,13 +204,31 @@ class LayerLabels:
     def __init__(self) -> None:
         self._free: np.ndarray | None = None
         self._label: np.ndarray | None = None
+        self._first: FirstFreeRows | None = None
         self._cap = -1
         self.last_update = "none"  # "full", "box" or "same": what the last call did
 
     def reset(self) -> None:
         """Forget the cached mask: the next :meth:`labels` runs the full transform."""
-        self._free = self._label = None
+        self._free = self._label = self._first = None
         self._cap = -1
+
+    def first_free_mean(self, h: np.ndarray) -> float:
+        """Mean of ``h`` over the first free layer of the last mask given to :meth:`labels`
+        (its free cells with a blocked 6-neighbour in the grid), from the layer's row lists
+        kept with the labels (:mod:`psf_gym.first_free`): bitwise
+        :func:`psf_gym.interior._first_free_mean` for finite ``h``.
+
+        Raises:
+            InvalidParameterError: If no mask was labelled yet or ``h`` does not fit it.
+        """
+        if self._first is None:
+            raise InvalidParameterError("first_free_mean needs a mask: call labels() first")
+        if h.shape != self._first.shape or h.dtype != np.float64:
+            raise InvalidParameterError(
+                f"h must be a float64 array of the mask's shape {self._first.shape}, got "
+                f"{h.dtype} {h.shape}")
+        return self._first.mean(h)
 
     def __getstate__(self) -> dict:
         return {}  # the cache is rebuilt by the first call after unpickling
@@ -228,11 +258,14 @@ class LayerLabels:
             _layers(free, cap, label)
             self._label, self._cap, self.last_update = label, cap, "full"
             self._free = free.copy()
+            self._first = FirstFreeRows(free)
             return label
-        box = _changed_box(old, free)
-        if box is None:
+        diff = _changed(old, free)
+        if diff is None:
             self.last_update = "same"
             return label
+        box, planes, rows = diff
+        self._first.update(free, planes, rows)
         shape = np.array(free.shape, dtype=np.int64)
         blo = np.maximum(box[0] - cap, 0)
         bhi = np.minimum(box[1] + cap, shape)

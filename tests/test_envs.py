@@ -403,6 +403,52 @@ def test_obstacle_shapes_match_mujoco(env):
     assert 0 <= u.scene_speed_bound() <= u.obstacle_speed_bound <= 0.3
 
 
+def test_geom_shapes_cache_reuses_still_geoms_and_builds_what_geom_shapes_builds(env):
+    from psf_gym.envs import obstacle_sim as osim
+    from psf_gym.errors import InvalidParameterError
+
+    u = env.unwrapped
+    env.reset(seed=3)
+    ids = u.obstacle_geom_ids
+    cache = osim.GeomShapes(u.model, ids)
+    first = cache(u.data)
+    for step in range(4):
+        if step:
+            env.step(env.action_space.sample())
+        cached, fresh = cache(u.data), osim.geom_shapes(u.model, u.data, ids)
+        for a, b in zip(cached, fresh, strict=True):
+            assert type(a) is type(b)
+            ka, kb = a._kernel_data, b._kernel_data
+            assert ka[0] == kb[0]
+            for x, y in zip(ka[1:], kb[1:], strict=True):
+                np.testing.assert_array_equal(x, y)
+    # A geom that moved got a new shape; the table, which never moves, is the same object.
+    for a, b in zip(first, cached, strict=True):
+        if a._kernel_data[1].tobytes() != b._kernel_data[1].tobytes():
+            assert a is not b
+    assert first[list(ids).index(u.index.table)] is cached[list(ids).index(u.index.table)]
+    assert any(a is not b for a, b in zip(first, cached, strict=True)) == u.has_moving_obstacles
+    # A size edit (scene generation rewrites sizes) rebuilds that geom; bad sizes and poses fail.
+    gid = int(ids[-1])
+    old = u.model.geom_size[gid].copy()
+    try:
+        u.model.geom_size[gid, 0] *= 1.5
+        grown = cache(u.data)[-1]
+        ref = osim.geom_shapes(u.model, u.data, ids)[-1]
+        np.testing.assert_array_equal(grown._kernel_data[1], ref._kernel_data[1])
+        u.model.geom_size[gid, 0] = 0.0
+        with pytest.raises(InvalidParameterError, match=f"geom {gid}"):
+            cache(u.data)
+    finally:
+        u.model.geom_size[gid] = old
+    probe = mujoco.MjData(u.model)
+    probe.geom_xpos[:] = u.data.geom_xpos
+    probe.geom_xmat[:] = u.data.geom_xmat
+    probe.geom_xpos[gid, 1] = np.nan
+    with pytest.raises(InvalidInputError, match=f"geoms \\[{gid}\\] have non-finite poses"):
+        cache(probe)
+
+
 def test_robot_model_agrees_with_scene(env):
     u = env.unwrapped
     robot = u.robot

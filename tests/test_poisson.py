@@ -673,6 +673,7 @@ def test_thread_auto_mode(monkeypatch):
     try:
         set_threads("auto")
         cores = min(len(os.sched_getaffinity(0)), numba.config.NUMBA_NUM_THREADS)
+        monkeypatch.setattr(_threads, "RECHECK_S", 0.0)  # every call reads the load
         monkeypatch.setattr(_threads, "own_load", lambda: 0.0)  # an idle process (see below)
         monkeypatch.setattr(_threads, "_load", lambda: (0.2, 1))
         assert get_threads() == cores
@@ -688,6 +689,44 @@ def test_thread_auto_mode(monkeypatch):
             set_threads(n)
             assert get_threads() == n
             assert solve(free, s, tol=1e-8).converged
+    finally:
+        set_threads(old)
+
+
+def test_thread_auto_mode_rereads_the_load_only_after_recheck_interval(monkeypatch):
+    import types
+
+    import numba
+
+    from psf_gym.poisson import _threads, get_threads, set_threads
+
+    monkeypatch.setattr(numba.config, "NUMBA_NUM_THREADS", max(2, numba.config.NUMBA_NUM_THREADS))
+    monkeypatch.setattr(_threads.os, "sched_getaffinity", lambda pid: {0, 1})
+    clock = {"wall": 1000.0}
+    monkeypatch.setattr(_threads, "time", types.SimpleNamespace(
+        monotonic=lambda: clock["wall"], process_time=lambda: 0.0))
+    monkeypatch.setattr(_threads, "own_load", lambda: 0.0)
+    reads = []
+
+    def load(value):
+        def read():
+            reads.append(value)
+            return value
+        return read
+
+    old = _threads.thread_mode()
+    try:
+        set_threads("auto")
+        monkeypatch.setattr(_threads, "_load", load((0.1, 1)))
+        assert get_threads() == 2 and len(reads) == 1
+        monkeypatch.setattr(_threads, "_load", load((5.0, 9)))  # a busy neighbour starts
+        clock["wall"] += 0.5 * _threads.RECHECK_S
+        assert get_threads() == 2 and len(reads) == 1  # within the interval: reused
+        clock["wall"] += _threads.RECHECK_S
+        assert get_threads() == 1 and len(reads) == 2  # after it: read again
+        set_threads("auto")  # setting the mode forgets the resolved count
+        monkeypatch.setattr(_threads, "_load", load((0.1, 1)))
+        assert get_threads() == 2 and len(reads) == 3
     finally:
         set_threads(old)
 
@@ -711,6 +750,7 @@ def test_thread_auto_mode_discounts_this_process_own_load(monkeypatch):
                                  process_time=lambda: clock["cpu"])
     monkeypatch.setattr(_threads, "time", fake)
     monkeypatch.setattr(_threads, "_own", {"wall": None, "cpu": 0.0, "avg": 0.0})
+    monkeypatch.setattr(_threads, "RECHECK_S", 0.0)
     old = _threads.thread_mode()
     try:
         set_threads("auto")

@@ -92,6 +92,7 @@ class FR3ReachEnv(gym.Env):
         self.model = scene.build_model(layout)
         self.data = mujoco.MjData(self.model)
         self._probe = mujoco.MjData(self.model)
+        self._geom_shapes: osim.GeomShapes | None = None  # (made for the active geoms)
         self.index = scene.index_scene(self.model)
         self.task = ReachTask(**task_kwargs)
         self.generator = gen.SceneGenerator(self.model, self.index, self.limits, generation,
@@ -203,7 +204,10 @@ class FR3ReachEnv(gym.Env):
             data = self._probe
             osim.write_motion(data, self.index, self.obstacles, float(t))
             mujoco.mj_kinematics(self.model, data)
-        return osim.geom_shapes(self.model, data, self.obstacle_geom_ids)
+        ids = self._dist.obstacles
+        if self._geom_shapes is None or not np.array_equal(self._geom_shapes.geoms, ids):
+            self._geom_shapes = osim.GeomShapes(self.model, ids)
+        return self._geom_shapes(data)
 
     def set_joint_positions(self, q) -> None:
         """Place the FR3 at ``q`` (7,) [rad] at rest (for tests and scripted starts).

@@ -17,6 +17,7 @@ import numpy as np
 
 from psf_gym.envs import scene
 from psf_gym.envs.obstacles import ObstacleSet
+from psf_gym.geometry import Box, Capsule, Sphere
 
 
 def write_static(model: mujoco.MjModel, index: scene.SceneIndex, obstacles: ObstacleSet) -> None:
@@ -162,9 +163,93 @@ def geom_shapes(model: mujoco.MjModel, data: mujoco.MjData, geoms) -> list:
     return shapes
 
 
+class GeomShapes:
+    """:func:`geom_shapes` of a fixed list of geoms, reusing the shapes of the geoms whose pose
+    and size did not change since the last call.
+
+    A control step of the moving scene turns ~10 geoms into shapes and most of them (the
+    table, static clutter) keep their pose. The others are built from poses checked for
+    finiteness in one pass, without each shape's own validation (MuJoCo's rotations are
+    orthonormal; sizes are checked here); the shapes have the values :func:`geom_shapes`
+    gives. A reused shape is the same object as at the last call, so its packed parameters,
+    which :class:`psf_gym.shape_cache.ShapeCache` keys on, are not recomputed either.
+
+    Args:
+        model: The MuJoCo model (its sizes are read at every call: scene generation
+            rewrites them).
+        geoms: Geom ids (K,): boxes, spheres, capsules and meshes.
+
+    Raises:
+        TypeError: If a geom has another type.
+    """
+
+    def __init__(self, model: mujoco.MjModel, geoms) -> None:
+        self.geoms = np.array(geoms, dtype=np.intp).reshape(-1)
+        self._model = model
+        self._kinds = model.geom_type[self.geoms].astype(int).tolist()
+        for gid, kind in zip(self.geoms.tolist(), self._kinds, strict=True):
+            if kind not in _USED:
+                raise TypeError(f"geom {gid} has a type without an analytic shape: "
+                                f"{mujoco.mjtGeom(kind)}")
+        n = self.geoms.size
+        self._used = np.arange(3) < np.array([_USED[k] for k in self._kinds]).reshape(n, 1)
+        self._pos, self._mat = np.full((n, 3), np.nan), np.full((n, 9), np.nan)
+        self._size = np.full((n, 3), np.nan)
+        self._shapes: list = [None] * n
+
+    def __call__(self, data: mujoco.MjData) -> list:
+        """The geoms' shapes at ``data``'s pose (a new list).
+
+        Raises:
+            InvalidInputError: If a geom's pose is not finite (a diverged simulation).
+            InvalidParameterError: If a box, sphere or capsule has a size <= 0.
+        """
+        from psf_gym.errors import InvalidInputError
+
+        ids = self.geoms
+        pos, mat, size = data.geom_xpos[ids], data.geom_xmat[ids], self._model.geom_size[ids]
+        if not (np.isfinite(pos).all() and np.isfinite(mat).all()):
+            bad = ~(np.isfinite(pos).all(axis=1) & np.isfinite(mat).all(axis=1))
+            raise InvalidInputError(
+                f"geoms {ids[bad].tolist()} have non-finite poses (NaN or inf); every "
+                "obstacle geom needs a finite position and rotation")
+        # (The NaN rows of the first call compare unequal: every shape is built then.)
+        changed = (size != self._size).any(axis=1)
+        if changed.any():
+            bad = ~np.where(self._used, (size > 0.0) & np.isfinite(size), True).all(axis=1)
+            if bad.any():
+                from psf_gym.errors import InvalidParameterError
+
+                i = int(np.flatnonzero(bad)[0])
+                raise InvalidParameterError(
+                    f"geom {int(ids[i])} ({mujoco.mjtGeom(self._kinds[i]).name}) needs finite "
+                    f"sizes > 0 [m], got {size[i][self._used[i]].tolist()}")
+        moved = changed | ~((pos == self._pos).all(axis=1) & (mat == self._mat).all(axis=1))
+        for i in np.flatnonzero(moved).tolist():
+            self._shapes[i] = self._build(i, pos[i].copy(), mat[i].reshape(3, 3).copy(),
+                                          size[i].copy(), data)
+        self._pos, self._mat, self._size = pos, mat, size
+        return list(self._shapes)
+
+    def _build(self, i: int, c: np.ndarray, rot: np.ndarray, size: np.ndarray,
+               data: mujoco.MjData):
+        kind = self._kinds[i]
+        if kind == _BOX:
+            return Box._validated(center=c, half_extents=size, rotation=rot)
+        if kind == _SPHERE:
+            return Sphere._validated(center=c, radius=float(size[0]))
+        if kind == _CAPSULE:
+            axis = rot[:, 2] * size[1]
+            return Capsule._validated(p0=c - axis, p1=c + axis, radius=float(size[0]))
+        from psf_gym.envs.hull_distance import mesh_shape
+
+        return mesh_shape(self._model, data, int(self.geoms[i]))
+
+
 _BOX, _SPHERE, _CAPSULE, _MESH = (int(mujoco.mjtGeom.mjGEOM_BOX), int(mujoco.mjtGeom.mjGEOM_SPHERE),
                                   int(mujoco.mjtGeom.mjGEOM_CAPSULE),
                                   int(mujoco.mjtGeom.mjGEOM_MESH))
+_USED = {_BOX: 3, _SPHERE: 1, _CAPSULE: 2, _MESH: 0}  # size entries each type reads
 
 
 MEASURE_DT = 1e-3

@@ -58,11 +58,18 @@ _mode: int | str = _parse(os.environ.get("PSF_POISSON_THREADS", AUTO))
 LOAD_TAU = 60.0
 """Time constant [s] of the kernel's 1-minute load average (and of :func:`own_load`)."""
 _own = {"wall": None, "cpu": 0.0, "avg": 0.0}
+RECHECK_S = 0.005
+"""An ``"auto"`` count is reused for this long [s] before ``/proc/loadavg`` is read again: a
+moving-scene step resolves it about ten times in ~10 ms (each solve, cycle and field pass),
+~20 us each, while a cycle's damage under new contention is bounded just as well by a
+re-read every few milliseconds."""
+_resolved = {"at": -math.inf, "n": 1}
 
 
 def set_threads(n: int | str) -> None:
     """Set the numba thread count of later solves: an int in [1, NUMBA_NUM_THREADS] or "auto"."""
     global _mode
+    _resolved["at"] = -math.inf
     if n == AUTO:
         _mode = AUTO
         return
@@ -115,12 +122,17 @@ def get_threads() -> int:
     cap = numba.config.NUMBA_NUM_THREADS
     if _mode != AUTO:
         return min(int(_mode), cap)
+    at = time.monotonic()
+    if at - _resolved["at"] < RECHECK_S:
+        return min(_resolved["n"], cap)
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     cores = min(cores or 1, cap)
     recent, now = _load()
     # Both: nothing else runnable right now and the last minute mostly idle apart from this
     # process (bursty neighbours idle at this instant would still stall the next barriers).
-    return cores if now <= cores and recent - own_load() <= cores - 1.5 else 1
+    n = cores if now <= cores and recent - own_load() <= cores - 1.5 else 1
+    _resolved["at"], _resolved["n"] = at, n
+    return n
 
 
 def refresh() -> None:

@@ -35,3 +35,27 @@ def differing_planes(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     out = np.empty(n0, dtype=np.bool_)
     _planes_differ(flat_a, flat_b, out)
     return out
+
+
+@nb.njit(cache=True, boundscheck=False)
+def _equal(a, b):
+    # Blocks of 64 words OR-reduced branch-free (SIMD), one test per block: a moving scene's
+    # masks differ somewhere in the first planes, so the scan usually stops early.
+    n = a.shape[0]
+    for start in range(0, n, 64):
+        d = a.dtype.type(0)
+        for c in range(start, min(start + 64, n)):
+            d |= a[c] ^ b[c]
+        if d:
+            return False
+    return True
+
+
+def masks_equal(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether the same-shape C-contiguous bool masks ``a`` and ``b`` are equal (what
+    ``np.array_equal`` says, compared as 64-bit words where the size allows and stopping at
+    the first differing block, without a temporary)."""
+    flat_a, flat_b = a.reshape(-1).view(np.uint8), b.reshape(-1).view(np.uint8)
+    if flat_a.shape[0] % 8 == 0:
+        flat_a, flat_b = flat_a.view(np.uint64), flat_b.view(np.uint64)
+    return bool(_equal(flat_a, flat_b))

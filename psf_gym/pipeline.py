@@ -29,6 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from psf_gym._mask_diff import masks_equal
 from psf_gym.buffer import buffer, discretization_margin
 from psf_gym.errors import EmptyFreeSpaceError, InvalidParameterError, UnknownOptionError
 from psf_gym.field import SafetyFunction
@@ -214,7 +215,7 @@ class PSFPipeline:
             )
         warm = self.psf is not None
         if (warm and self.skip_unchanged and self._met_tol <= self.warm_tol
-                and np.array_equal(free, self.free)):
+                and masks_equal(free, self.free)):
             # Same free set and forcing, h already within warm_tol: a solve would return it.
             self.psf.update(self.psf.h, t)
             t3 = time.perf_counter()

@@ -47,6 +47,22 @@ def test_box_updates_equal_the_full_transform(seed, cap):
     assert seen <= {"box", "full", "same"}
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 100_000))
+def test_masks_equal_agrees_with_numpy(seed):
+    from psf_gym._mask_diff import masks_equal
+
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(v) for v in rng.integers(1, 24, 3))  # word-sized planes and not
+    a = rng.random(shape) < 0.5
+    assert masks_equal(a, a.copy())
+    b = a.copy()
+    flat = b.reshape(-1)
+    for c in rng.integers(0, flat.size, int(rng.integers(1, 3))):
+        flat[c] = not flat[c]
+    assert masks_equal(a, b) == np.array_equal(a, b)
+
+
 def test_the_box_path_runs_and_a_repeated_mask_is_free():
     rng = np.random.default_rng(0)
     free = rng.random((40, 36, 33)) < 0.7

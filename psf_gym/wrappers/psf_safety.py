@@ -174,13 +174,13 @@ class PSFSafetyWrapper(gym.Wrapper, gym.utils.RecordConstructorArgs):
         return self.pipeline.psf
 
     def _obstacle_data(self):
-        base = self.env.unwrapped
+        base = self._base
         if self.occupancy == "geometry":
             return base.obstacle_shapes()
         return base.depth_point_cloud()
 
     def _rebuild(self) -> None:
-        base = self.env.unwrapped
+        base = self._base
         self._last_times = self.pipeline.build(
             self.occupancy, self._obstacle_data(), t=float(base.time), extra=self.motion_allowance
         )

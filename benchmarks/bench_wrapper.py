@@ -22,9 +22,10 @@ of a rollout (and the total's 95th percentile and maximum, the tail a fixed cont
 must absorb); the 100³ rows at ε = 0.1 run three rollouts each, round-robin, so that load drift
 (and the solver's load-dependent thread count) hits them alike. Then the field stage alone
 at 100³ (interior grading + ∂h/∂t, what runs around the solve) on two successive free sets
-of the moving scene, against session 10's (full labels fused with the fill, no labels kept)
-and the previous implementation (raster-sweep layers into fresh arrays, a copying ``update``
-and the ∂h/∂t samples it computed).
+of the moving scene, against session 13's (labels kept, the first free layer's mean a dense
+pass instead of a gather over its kept rows), session 10's (full labels fused with the fill,
+no labels kept) and the previous implementation (raster-sweep layers into fresh arrays, a
+copying ``update`` and the ∂h/∂t samples it computed).
 
 Run: ``python benchmarks/bench_wrapper.py [--steps N] [--quick]``.
 """
@@ -240,11 +241,20 @@ def _previous_layers(free, layers, label):
                 label[i, j, k] = d
 
 
+class _DenseMeanLabels(LayerLabels):
+    """Session 13's field stage: labels kept, the first free layer's mean a dense pass."""
+
+    def first_free_mean(self, h: np.ndarray) -> float:
+        return float(_first_free_mean(h, self._free.view(np.uint8)))
+
+
 def field_stage(repeats: int) -> dict:
     """Interior grading + ∂h/∂t at 100³ on two successive dynamic-scene free sets (each call
     switches to the other: one step's change): ours (labels kept and updated in the box
-    around the change, :class:`psf_gym.layer_labels.LayerLabels`) vs session 10's (the full
-    labels, fused slab by slab with the fill) vs the previous implementation."""
+    around the change, :class:`psf_gym.layer_labels.LayerLabels`, with the first free layer's
+    rows, :mod:`psf_gym.first_free`) vs session 13's (the first free layer's mean a dense
+    pass over mask and h) vs session 10's (the full labels, fused slab by slab with the fill)
+    vs the previous implementation."""
     env = PSFSafetyWrapper(gym.make(DYNAMIC), resolution=0.02)
     env.reset(seed=0)
     masks = []
@@ -255,8 +265,10 @@ def field_stage(repeats: int) -> dict:
     env.close()
     sols = [solve(free, grid.spacing).h for free in masks]
     psf = SafetyFunction(grid, extend_interior(sols[0], masks[0]))
-    clock, labels, calls = [0.0], LayerLabels(), {"ours": 0, "session10": 0, "previous": 0}
+    clock, labels, dense = [0.0], LayerLabels(), _DenseMeanLabels()
+    calls = {"ours": 0, "session13": 0, "session10": 0, "previous": 0}
     labels.labels(masks[0], INTERIOR_LAYERS + 1)
+    dense.labels(masks[0], INTERIOR_LAYERS + 1)
 
     def switch(name: str) -> int:  # each case alternates between the two masks
         calls[name] += 1
@@ -264,7 +276,7 @@ def field_stage(repeats: int) -> dict:
         return calls[name] % 2
 
     def advance(kept: LayerLabels | None) -> None:
-        n = switch("ours" if kept is not None else "session10")
+        n = switch("session10" if kept is None else "ours" if kept is labels else "session13")
         # what PSFPipeline runs on a warm build
         psf.advance(clock[0], partial(extend_interior_into, sols[n], masks[n], INTERIOR_LAYERS,
                                       labels=kept))
@@ -280,8 +292,8 @@ def field_stage(repeats: int) -> dict:
         psf.update(out, clock[0])
         psf.dhdt_field  # noqa: B018 (the ∂h/∂t samples, which the session-3 update computed)
 
-    cases = {"ours": partial(advance, labels), "session10": partial(advance, None),
-             "previous": previous}
+    cases = {"ours": partial(advance, labels), "session13": partial(advance, dense),
+             "session10": partial(advance, None), "previous": previous}
     times: dict[str, list[float]] = {k: [] for k in cases}
     for fn in cases.values():
         fn()
@@ -294,6 +306,7 @@ def field_stage(repeats: int) -> dict:
     res = {k: float(np.median(v)) * 1e3 for k, v in times.items()}
     res["ratio_previous_vs_ours"] = res["previous"] / res["ours"]
     res["ratio_session10_vs_ours"] = res["session10"] / res["ours"]
+    res["ratio_session13_vs_ours"] = res["session13"] / res["ours"]
     return res
 
 
@@ -355,7 +368,9 @@ def main(quick: bool = False, steps: int | None = None) -> dict:
     figures["dynamic_100_eps0.1"] = figures[f"dynamic_100_eps0.1_tol{WARM_TOL:g}"]
     f = figures["field_stage_100"]
     print(f"field stage at 100³ (interior + dh/dt, one step's mask change): ours "
-          f"{f['ours']:.2f} ms, session 10's (full labels) {f['session10']:.2f} ms "
+          f"{f['ours']:.2f} ms, session 13's (dense first-free mean) {f['session13']:.2f} ms "
+          f"({f['ratio_session13_vs_ours']:.2f}x), session 10's (full labels) "
+          f"{f['session10']:.2f} ms "
           f"({f['ratio_session10_vs_ours']:.2f}x), previous {f['previous']:.2f} ms "
           f"({f['ratio_previous_vs_ours']:.2f}x)")
     return figures

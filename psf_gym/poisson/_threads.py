@@ -143,14 +143,19 @@ def refresh() -> None:
     tasks ran a 55 ms cold solve in ~1300 ms, 1 thread in ~100 ms).
     """
     if _mode == AUTO:
-        numba.set_num_threads(get_threads())
+        n = get_threads()
+        if n != numba.get_num_threads():  # (setting it costs ~6 us even when unchanged)
+            numba.set_num_threads(n)
 
 
 @contextmanager
 def kernel_threads():
     """Run the enclosed kernels with :func:`get_threads` numba threads (restored on exit)."""
-    prev = numba.get_num_threads()
-    numba.set_num_threads(get_threads())
+    prev, n = numba.get_num_threads(), get_threads()
+    if n == prev:
+        yield
+        return
+    numba.set_num_threads(n)
     try:
         yield
     finally:

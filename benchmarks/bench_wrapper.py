@@ -6,7 +6,10 @@ rounds' ratios. Dynamic scene: the whole per-step
 pipeline (occupancy + buffer + warm Poisson update + interior grading and ∂h/∂t + QP)
 broken down by stage, at the 100³ grid with ε = 0.1 for several warm tolerances (same run,
 ratio against 1e-4, the wrapper's default before session 6; with the largest error of the
-warm h against a tight solve of the same free set, relative to max h), with session 12's
+warm h against a tight solve of the same free set, relative to max h), with session 13's step
+around the solver (``session13``: the first free layer's mean a dense pass, the geom shapes
+built and validated anew every step, the thread count re-read at every kernel group), with
+session 12's
 coarse lists and shell threads (``lists12``: extrapolation lists deferred again after every
 hierarchy patch instead of kept, the shell serial below 65,536 free cells), with the loose
 update restricting its whole start residual instead of carrying the last restriction over
@@ -42,7 +45,9 @@ import numba as nb
 import numpy as np
 
 import psf_gym.envs  # noqa: F401
+import psf_gym.pipeline as pipeline_mod
 from psf_gym.envs import ENV_IDS
+from psf_gym.envs import obstacle_sim as osim
 from psf_gym.field import SafetyFunction
 from psf_gym.integrations.robosuite._compat import RobosuiteUnavailableError
 from psf_gym.interior import (
@@ -53,7 +58,7 @@ from psf_gym.interior import (
     extend_interior_into,
 )
 from psf_gym.layer_labels import LayerLabels
-from psf_gym.poisson import _patch, _shell, local, mixed, multigrid, solve
+from psf_gym.poisson import _patch, _shell, _threads, local, mixed, multigrid, solve
 from psf_gym.poisson.level import set_lists
 from psf_gym.wrappers import PSFSafetyWrapper
 from psf_gym.wrappers.psf_safety import WARM_TOL
@@ -96,24 +101,42 @@ def static_throughput(steps: int, repeats: int) -> dict:
             "ratio": float(np.median([f / r for r, f in rounds]))}
 
 
+class _DenseMeanLabels(LayerLabels):
+    """Session 13's field stage: labels kept, the first free layer's mean a dense pass."""
+
+    def first_free_mean(self, h: np.ndarray) -> float:
+        return float(_first_free_mean(h, self._free.view(np.uint8)))
+
+
 @contextmanager
 def _warm_start(variant: tuple | None):
     """Temporarily switch to an earlier warm start ``(windows, shell, loose, carry[,
-    lists12])``: the windowed update on/off, the shell relaxation's (radius, passes, ω) or
-    None for no shell, the float32 loose warm update (``mixed.LOOSE``) on/off, the
-    carried-over restriction of the loose update (``mixed.CARRY_RESTRICTION``) on/off, and
+    lists12[, session13]])``: the windowed update on/off, the shell relaxation's (radius,
+    passes, ω) or None for no shell, the float32 loose warm update (``mixed.LOOSE``) on/off,
+    the carried-over restriction of the loose update (``mixed.CARRY_RESTRICTION``) on/off,
     (``lists12``) session 12's coarse lists and shell threads: each hierarchy patch defers the
     extrapolation lists again (dense first use) instead of updating the kept ones, and the
-    shell relaxes on one thread below 65,536 free cells; ``variant`` None keeps the solver's
+    shell relaxes on one thread below 65,536 free cells, and (``session13``) session 13's step
+    around the solver: the first free layer's mean a dense pass, every geom shape built and
+    validated anew each step, the thread count re-read from ``/proc/loadavg`` at every
+    kernel group, the unchanged-mask test by ``np.array_equal``; ``variant`` None keeps the
     defaults."""
     if variant is None:
         yield
         return
     windows, shell, loose, carry = variant[:4]
     lists12 = len(variant) > 4 and variant[4]
+    session13 = len(variant) > 5 and variant[5]
     saved = (local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA,
              mixed.LOOSE, mixed.CARRY_RESTRICTION, _shell.PARALLEL_MIN_FREE,
-             _patch._patch_lists)
+             _patch._patch_lists, LayerLabels.first_free_mean, osim.GeomShapes.__call__,
+             _threads.RECHECK_S, pipeline_mod.masks_equal)
+    if session13:
+        LayerLabels.first_free_mean = _DenseMeanLabels.first_free_mean
+        osim.GeomShapes.__call__ = lambda self, data: osim.geom_shapes(self._model, data,
+                                                                        self.geoms)
+        _threads.RECHECK_S = 0.0
+        pipeline_mod.masks_equal = np.array_equal
     local.ENABLED, multigrid.SHELL, mixed.LOOSE = windows, shell is not None, loose
     mixed.CARRY_RESTRICTION = carry
     if shell is not None:
@@ -126,16 +149,19 @@ def _warm_start(variant: tuple | None):
     finally:
         (local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA,
          mixed.LOOSE, mixed.CARRY_RESTRICTION, _shell.PARALLEL_MIN_FREE,
-         _patch._patch_lists) = saved
+         _patch._patch_lists, LayerLabels.first_free_mean, osim.GeomShapes.__call__,
+         _threads.RECHECK_S, pipeline_mod.masks_equal) = saved
 
 
-BASELINES = {"lists12": (False, (8, 6, 1.3), True, True, True),
+BASELINES = {"session13": (False, (8, 6, 1.3), True, True, False, True),
+             "lists12": (False, (8, 6, 1.3), True, True, True),
              "nocarry": (False, (8, 6, 1.3), True, False),
              "session7": (False, (8, 6, 1.3), False, False),
              "session6": (True, (6, 10, 1.4), False, False),
              "noshell": (True, None, False, False)}
-"""Earlier warm starts timed in the same run: session 12's coarse lists and shell threads
-(the default warm start otherwise), the loose update restricting its whole start residual
+"""Earlier warm starts timed in the same run: session 13's step around the solver (the
+default solver), session 12's coarse lists and shell threads (the default warm start
+otherwise), the loose update restricting its whole start residual
 (session 8's, on this session's field and shell code), session 7's default (the float64 base
 with a float32 correction), session 6's, session 5's (no shell)."""
 
@@ -239,13 +265,6 @@ def _previous_layers(free, layers, label):
                 if k < nz - 1:
                     d = min(d, label[i, j, k + 1] + 1)
                 label[i, j, k] = d
-
-
-class _DenseMeanLabels(LayerLabels):
-    """Session 13's field stage: labels kept, the first free layer's mean a dense pass."""
-
-    def first_free_mean(self, h: np.ndarray) -> float:
-        return float(_first_free_mean(h, self._free.view(np.uint8)))
 
 
 def field_stage(repeats: int) -> dict:

@@ -674,6 +674,7 @@ def test_thread_auto_mode(monkeypatch):
         set_threads("auto")
         cores = min(len(os.sched_getaffinity(0)), numba.config.NUMBA_NUM_THREADS)
         monkeypatch.setattr(_threads, "RECHECK_S", 0.0)  # every call reads the load
+        monkeypatch.setattr(_threads, "others_load", lambda: None)  # the 1-minute rule
         monkeypatch.setattr(_threads, "own_load", lambda: 0.0)  # an idle process (see below)
         monkeypatch.setattr(_threads, "_load", lambda: (0.2, 1))
         assert get_threads() == cores
@@ -693,6 +694,57 @@ def test_thread_auto_mode(monkeypatch):
         set_threads(old)
 
 
+def test_thread_auto_mode_uses_the_other_processes_recent_cpu_time(monkeypatch):
+    """A neighbour that stopped is forgotten in seconds, not after the 1-minute average."""
+    import math
+    import types
+
+    import numba
+
+    from psf_gym.poisson import _threads, get_threads, set_threads
+
+    monkeypatch.setattr(numba.config, "NUMBA_NUM_THREADS", max(2, numba.config.NUMBA_NUM_THREADS))
+    monkeypatch.setattr(_threads.os, "sched_getaffinity", lambda pid: {0, 1})
+    clock = {"wall": 500.0, "cpu": 10.0, "busy": 1000.0}
+    monkeypatch.setattr(_threads, "time", types.SimpleNamespace(
+        monotonic=lambda: clock["wall"], process_time=lambda: clock["cpu"]))
+    monkeypatch.setattr(_threads, "_busy", lambda: clock["busy"])
+    monkeypatch.setattr(_threads, "_others", {"wall": None, "busy": 0.0, "cpu": 0.0,
+                                              "avg": None})
+    monkeypatch.setattr(_threads, "RECHECK_S", 0.0)
+    # The 1-minute average still shows a neighbour that has just exited.
+    monkeypatch.setattr(_threads, "_load", lambda: (1.9, 1))
+    monkeypatch.setattr(_threads, "own_load", lambda: 0.0)
+
+    def tick(dt, own, others):  # dt seconds with this process and the others busy
+        clock["wall"] += dt
+        clock["cpu"] += own * dt
+        clock["busy"] += (own + others) * dt
+
+    old = _threads.thread_mode()
+    try:
+        set_threads("auto")
+        assert get_threads() == 1  # no history yet: the 1-minute rule (1.9 > 0.5)
+        tick(0.1, 1.0, 0.0)
+        assert _threads.others_load() is None  # shorter than OTHERS_WINDOW: still none
+        tick(0.2, 1.0, 0.0)
+        assert _threads.others_load() == pytest.approx(0.0, abs=1e-9)
+        assert get_threads() == 2  # the others were idle: both cores at once
+        tick(1.0, 0.5, 2.0)  # a neighbour keeps both cores busy for a second
+        expect = 2.0 * (1.0 - math.exp(-1.0 / _threads.OTHERS_TAU))
+        assert _threads.others_load() == pytest.approx(expect, rel=1e-9)
+        for _ in range(20):
+            tick(1.0, 0.5, 2.0)
+        assert get_threads() == 1
+        for _ in range(30):  # it stops: back to both cores within ~OTHERS_TAU·ln(3) s
+            tick(1.0, 1.0, 0.0)
+        assert get_threads() == 2
+        monkeypatch.setattr(_threads, "_busy", lambda: None)  # unreadable: 1-minute rule
+        assert _threads.others_load() is None and get_threads() == 1
+    finally:
+        set_threads(old)
+
+
 def test_thread_auto_mode_rereads_the_load_only_after_recheck_interval(monkeypatch):
     import types
 
@@ -706,6 +758,7 @@ def test_thread_auto_mode_rereads_the_load_only_after_recheck_interval(monkeypat
     monkeypatch.setattr(_threads, "time", types.SimpleNamespace(
         monotonic=lambda: clock["wall"], process_time=lambda: 0.0))
     monkeypatch.setattr(_threads, "own_load", lambda: 0.0)
+    monkeypatch.setattr(_threads, "others_load", lambda: None)
     reads = []
 
     def load(value):
@@ -751,6 +804,7 @@ def test_thread_auto_mode_discounts_this_process_own_load(monkeypatch):
     monkeypatch.setattr(_threads, "time", fake)
     monkeypatch.setattr(_threads, "_own", {"wall": None, "cpu": 0.0, "avg": 0.0})
     monkeypatch.setattr(_threads, "RECHECK_S", 0.0)
+    monkeypatch.setattr(_threads, "others_load", lambda: None)  # (no short history)
     old = _threads.thread_mode()
     try:
         set_threads("auto")

@@ -27,6 +27,16 @@ below the operating system is invisible here: on this shared 2-core VM, 2 thread
 100^3 cold solve 1.46x faster than 1 early in session 7 (57 against 84 ms), an hour later a
 pure compute loop only 1.2x faster, and then the moving scene's warm solve was 1.06x faster on
 1 thread.
+
+The 1-minute average remembers a neighbour for a minute after it stopped: right after a
+benchmark process exited, a new one ran the moving scene's steps on one thread at 15.1 ms
+against 10.0 ms on two (the machine idle by then; session 14). Once a short history exists,
+the test therefore uses :func:`others_load` instead: the CPU time of every other process,
+from ``/proc/stat``'s busy ticks minus this process's own CPU time, averaged with time
+constant :data:`OTHERS_TAU` (10 s: still longer than a bursty neighbour's on-off cycle, and
+a neighbour that starts shows at once in the runnable count). Until the first
+:data:`OTHERS_WINDOW` has passed, and where ``/proc/stat`` cannot be read, the 1-minute rule
+above decides.
 ``PSF_POISSON_THREADS`` (an int, or ``auto``) or :func:`set_threads` override it.
 """
 
@@ -64,6 +74,13 @@ moving-scene step resolves it about ten times in ~10 ms (each solve, cycle and f
 ~20 us each, while a cycle's damage under new contention is bounded just as well by a
 re-read every few milliseconds."""
 _resolved = {"at": -math.inf, "n": 1}
+OTHERS_TAU = 10.0
+"""Time constant [s] of :func:`others_load`."""
+OTHERS_WINDOW = 0.25
+"""Shortest interval [s] folded into :func:`others_load` (``/proc/stat`` counts 10 ms ticks:
+over 0.25 s a tick of error is 0.04 cores)."""
+_others: dict = {"wall": None, "busy": 0.0, "cpu": 0.0, "avg": None}
+_TICK = float(os.sysconf("SC_CLK_TCK")) if hasattr(os, "sysconf") else 100.0
 
 
 def set_threads(n: int | str) -> None:
@@ -98,6 +115,47 @@ def _load() -> tuple[float, int]:
 
 
 
+def _busy() -> float | None:
+    # /proc/stat's first line: "cpu user nice system idle iowait irq softirq steal ..." in
+    # ticks of all cores since boot; busy = all but idle, iowait and steal (another VM's).
+    try:
+        with open("/proc/stat") as fh:
+            f = fh.readline().split()
+        user, nice, system, _idle, _iowait, irq, softirq = (int(v) for v in f[1:8])
+        return (user + nice + system + irq + softirq) / _TICK
+    except (OSError, ValueError):
+        return None
+
+
+def others_load() -> float | None:
+    """CPU use [cores] of all other processes, averaged over the last ~:data:`OTHERS_TAU` s.
+
+    Each call at least :data:`OTHERS_WINDOW` after the previous sample folds the machine's
+    busy CPU time since then (``/proc/stat``) minus this process's (``time.process_time``)
+    into an exponential average; the first interval starts it.
+
+    Returns:
+        The average, or None before the first interval has passed or when ``/proc/stat``
+        cannot be read.
+    """
+    wall, cpu, busy = time.monotonic(), time.process_time(), _busy()
+    if busy is None:
+        return None
+    prev = _others["wall"]
+    if prev is None:
+        _others.update(wall=wall, busy=busy, cpu=cpu)
+        return None
+    dt = wall - prev
+    if dt >= OTHERS_WINDOW:
+        # (Ticks and the process clock are sampled apart: clamp the small negative rates.)
+        rate = max(0.0, (busy - _others["busy"] - (cpu - _others["cpu"])) / dt)
+        avg = _others["avg"]
+        decay = math.exp(-dt / OTHERS_TAU)
+        _others["avg"] = rate if avg is None else avg * decay + rate * (1.0 - decay)
+        _others.update(wall=wall, busy=busy, cpu=cpu)
+    return _others["avg"]
+
+
 def own_load() -> float:
     """This process's CPU use [cores], averaged like the 1-minute load average.
 
@@ -128,9 +186,12 @@ def get_threads() -> int:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     cores = min(cores or 1, cap)
     recent, now = _load()
-    # Both: nothing else runnable right now and the last minute mostly idle apart from this
+    # Both: nothing else runnable right now and the recent past mostly idle apart from this
     # process (bursty neighbours idle at this instant would still stall the next barriers).
-    n = cores if now <= cores and recent - own_load() <= cores - 1.5 else 1
+    others = others_load()
+    if others is None:  # no short history yet: the 1-minute load average, less our own
+        others = recent - own_load()
+    n = cores if now <= cores and others <= cores - 1.5 else 1
     _resolved["at"], _resolved["n"] = at, n
     return n
 

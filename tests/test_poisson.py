@@ -739,7 +739,12 @@ def test_thread_auto_mode_uses_the_other_processes_recent_cpu_time(monkeypatch):
         for _ in range(30):  # it stops: back to both cores within ~OTHERS_TAU·ln(3) s
             tick(1.0, 1.0, 0.0)
         assert get_threads() == 2
+        reads = []
+        monkeypatch.setattr(_threads, "_busy", lambda: reads.append(1) or clock["busy"])
+        clock["wall"] += 0.5 * _threads.OTHERS_WINDOW
+        assert _threads.others_load() is not None and not reads  # within a window: no read
         monkeypatch.setattr(_threads, "_busy", lambda: None)  # unreadable: 1-minute rule
+        clock["wall"] += _threads.OTHERS_WINDOW
         assert _threads.others_load() is None and get_threads() == 1
     finally:
         set_threads(old)

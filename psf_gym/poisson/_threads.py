@@ -138,10 +138,13 @@ def others_load() -> float | None:
         The average, or None before the first interval has passed or when ``/proc/stat``
         cannot be read.
     """
-    wall, cpu, busy = time.monotonic(), time.process_time(), _busy()
+    wall = time.monotonic()
+    prev = _others["wall"]
+    if prev is not None and wall - prev < OTHERS_WINDOW:
+        return _others["avg"]  # (no file read: /proc/stat costs ~30 us)
+    cpu, busy = time.process_time(), _busy()
     if busy is None:
         return None
-    prev = _others["wall"]
     if prev is None:
         _others.update(wall=wall, busy=busy, cpu=cpu)
         return None

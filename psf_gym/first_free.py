@@ -34,6 +34,27 @@ def _touches_blocked(free, i, j, k):
 
 
 @nb.njit(inline="always")
+def _slab_sums(total, count, acc, hits):
+    # A slab's face-cell total, then its per-k accumulators in k order (the dense kernel's
+    # order: both means share these two steps so that they add in the same order).
+    for k in range(acc.shape[0]):
+        total += acc[k]
+        count += hits[k]
+    return total, count
+
+
+@nb.njit(inline="always")
+def _ordered_mean(sums, counts):
+    # The slab totals in i order.
+    total = 0.0
+    count = 0.0
+    for i in range(sums.shape[0]):
+        total += sums[i]
+        count += counts[i]
+    return total / count if count else 0.0
+
+
+@nb.njit(inline="always")
 def _row(free, i, j, cnt, ks):
     n = 0
     for k in range(free.shape[2]):
@@ -84,17 +105,8 @@ def _mean(h, cnt, ks):
                 else:
                     total += h[i, j, k]
                     count += 1.0
-        for k in range(nz):
-            total += acc[k]
-            count += hits[k]
-        sums[i] = total
-        counts[i] = count
-    total = 0.0
-    count = 0.0
-    for i in range(nx):
-        total += sums[i]
-        count += counts[i]
-    return total / count if count else 0.0
+        sums[i], counts[i] = _slab_sums(total, count, acc, hits)
+    return _ordered_mean(sums, counts)
 
 
 class FirstFreeRows:

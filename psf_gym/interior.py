@@ -28,7 +28,7 @@ import numba as nb
 import numpy as np
 
 from psf_gym.errors import InvalidParameterError
-from psf_gym.first_free import _touches_blocked
+from psf_gym.first_free import _ordered_mean, _slab_sums, _touches_blocked
 from psf_gym.layer_labels import LayerLabels, _layers, _layers_x, _layers_yz
 from psf_gym.poisson._threads import kernel_threads
 
@@ -74,17 +74,8 @@ def _first_free_mean(h, free):
                     hit = np.float64(row[k] & (inside ^ one))
                     acc[k] += hr[k] * hit
                     hits[k] += hit
-        for k in range(nz):
-            total += acc[k]
-            count += hits[k]
-        sums[i] = total
-        counts[i] = count
-    total = 0.0
-    count = 0.0
-    for i in range(nx):
-        total += sums[i]
-        count += counts[i]
-    return total / count if count else 0.0
+        sums[i], counts[i] = _slab_sums(total, count, acc, hits)
+    return _ordered_mean(sums, counts)
 
 
 @nb.njit(inline="always")

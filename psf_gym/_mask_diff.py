@@ -25,13 +25,19 @@ def _planes_differ(a, b, out):
         out[i] = d != 0
 
 
+def _words(a: np.ndarray, b: np.ndarray, rows: int):
+    # The masks as (rows, -1) arrays of 64-bit words where a row's size allows, else bytes.
+    flat_a, flat_b = a.reshape(rows, -1).view(np.uint8), b.reshape(rows, -1).view(np.uint8)
+    if flat_a.shape[1] % 8 == 0:
+        flat_a, flat_b = flat_a.view(np.uint64), flat_b.view(np.uint64)
+    return flat_a, flat_b
+
+
 def differing_planes(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """(n0,) bool: whether plane ``i`` (axis 0) of the same-shape C-contiguous bool masks
     ``a`` and ``b`` differs."""
     n0 = a.shape[0]
-    flat_a, flat_b = a.reshape(n0, -1).view(np.uint8), b.reshape(n0, -1).view(np.uint8)
-    if flat_a.shape[1] % 8 == 0:
-        flat_a, flat_b = flat_a.view(np.uint64), flat_b.view(np.uint64)
+    flat_a, flat_b = _words(a, b, n0)
     out = np.empty(n0, dtype=np.bool_)
     _planes_differ(flat_a, flat_b, out)
     return out
@@ -55,7 +61,5 @@ def masks_equal(a: np.ndarray, b: np.ndarray) -> bool:
     """Whether the same-shape C-contiguous bool masks ``a`` and ``b`` are equal (what
     ``np.array_equal`` says, compared as 64-bit words where the size allows and stopping at
     the first differing block, without a temporary)."""
-    flat_a, flat_b = a.reshape(-1).view(np.uint8), b.reshape(-1).view(np.uint8)
-    if flat_a.shape[0] % 8 == 0:
-        flat_a, flat_b = flat_a.view(np.uint64), flat_b.view(np.uint64)
-    return bool(_equal(flat_a, flat_b))
+    flat_a, flat_b = _words(a, b, 1)
+    return bool(_equal(flat_a[0], flat_b[0]))

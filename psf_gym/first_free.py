@@ -15,8 +15,10 @@ per i-slab, the cells on a grid face of the slab's rows (every cell of a row at 
 the two end cells of the others) into the slab total in (j, k) order, every other cell into a
 per-k accumulator in j order, the accumulators into the total in k order, then the slab
 totals in i order. The dense kernel's non-members add ``h·0.0``, which leaves a sum of finite
-values unchanged, so the mean is the dense kernel's bit for bit (tested) for finite h, at
-0.06 against 0.37 ms in the moving scene (scratch measurement, session 14).
+values unchanged, so the mean is the dense kernel's bit for bit (tested) for finite h. The
+gather reads about a quarter of h's cache lines out of order, so in the step it waits on
+memory more than the streaming pass: the field stage as a whole gained 1.04-1.09x
+(``benchmarks/bench_wrapper.py``, its field-stage line).
 """
 
 from __future__ import annotations
@@ -110,7 +112,7 @@ def _mean(h, cnt, ks):
 
 
 class FirstFreeRows:
-    """The first free layer of the last mask given to :meth:`build` or :meth:`update`."""
+    """The first free layer of the mask given to the constructor or the last :meth:`update`."""
 
     def __init__(self, free: np.ndarray) -> None:
         """Lists of ``free`` (C-contiguous 3-D bool)."""
@@ -124,7 +126,7 @@ class FirstFreeRows:
         """Follow the mask to ``free``, which differs from the last one only in the rows
         marked in ``rows`` ((nx, ny) uint8), all of them in the i-planes ``planes``
         (ascending)."""
-        near = np.union1d(np.union1d(planes - 1, planes), planes + 1)
+        near = np.unique(np.concatenate([planes - 1, planes, planes + 1]))
         near = near[(near >= 0) & (near < self.shape[0])]
         _update(free.view(np.uint8), near, rows, self.cnt, self.ks)
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from psf_gym.envs import scene
 from psf_gym.envs.obstacles import ObstacleSet
+from psf_gym.errors import InvalidInputError, InvalidParameterError
 from psf_gym.geometry import Box, Capsule, Sphere
 
 
@@ -204,8 +205,6 @@ class GeomShapes:
             InvalidInputError: If a geom's pose is not finite (a diverged simulation).
             InvalidParameterError: If a box, sphere or capsule has a size <= 0.
         """
-        from psf_gym.errors import InvalidInputError
-
         ids = self.geoms
         pos, mat, size = data.geom_xpos[ids], data.geom_xmat[ids], self._model.geom_size[ids]
         if not (np.isfinite(pos).all() and np.isfinite(mat).all()):
@@ -218,8 +217,6 @@ class GeomShapes:
         if changed.any():
             bad = ~np.where(self._used, (size > 0.0) & np.isfinite(size), True).all(axis=1)
             if bad.any():
-                from psf_gym.errors import InvalidParameterError
-
                 i = int(np.flatnonzero(bad)[0])
                 raise InvalidParameterError(
                     f"geom {int(ids[i])} ({mujoco.mjtGeom(self._kinds[i]).name}) needs finite "

@@ -148,14 +148,13 @@ def others_load() -> float | None:
     if prev is None:
         _others.update(wall=wall, busy=busy, cpu=cpu)
         return None
-    dt = wall - prev
-    if dt >= OTHERS_WINDOW:
-        # (Ticks and the process clock are sampled apart: clamp the small negative rates.)
-        rate = max(0.0, (busy - _others["busy"] - (cpu - _others["cpu"])) / dt)
-        avg = _others["avg"]
-        decay = math.exp(-dt / OTHERS_TAU)
-        _others["avg"] = rate if avg is None else avg * decay + rate * (1.0 - decay)
-        _others.update(wall=wall, busy=busy, cpu=cpu)
+    dt = wall - prev  # (>= OTHERS_WINDOW here)
+    # (Ticks and the process clock are sampled apart: clamp the small negative rates.)
+    rate = max(0.0, (busy - _others["busy"] - (cpu - _others["cpu"])) / dt)
+    avg = _others["avg"]
+    decay = math.exp(-dt / OTHERS_TAU)
+    _others["avg"] = rate if avg is None else avg * decay + rate * (1.0 - decay)
+    _others.update(wall=wall, busy=busy, cpu=cpu)
     return _others["avg"]
 
 

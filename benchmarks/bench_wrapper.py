@@ -1,34 +1,34 @@
 """Benchmark of the filtered environment: steps/s and the per-step PSF pipeline by stage.
 
-Static scene: raw env vs PSF-filtered env steps per second (same process, same seed,
-same adversarial nominal actions, rounds alternating between the two), and the median of the
-rounds' ratios. Dynamic scene: the whole per-step
-pipeline (occupancy + buffer + warm Poisson update + interior grading and ∂h/∂t + QP)
-broken down by stage, at the 100³ grid with ε = 0.1 for several warm tolerances (same run,
-ratio against 1e-4, the wrapper's default before session 6; with the largest error of the
-warm h against a tight solve of the same free set, relative to max h), with session 13's step
-around the solver (``session13``: the first free layer's mean a dense pass, the geom shapes
-built and validated anew every step, the thread count re-read at every kernel group), with
-session 12's
-coarse lists and shell threads (``lists12``: extrapolation lists deferred again after every
-hierarchy patch instead of kept, the shell serial below 65,536 free cells), with the loose
-update restricting its whole start residual instead of carrying the last restriction over
-(``mixed.CARRY_RESTRICTION = False``, session 8's), with session 7's warm
-start (a float64 base with float32 corrections instead of the float32 loose update of
-``psf_gym.poisson.mixed.solve_loose``: ``mixed.LOOSE = False``), with session 6's (the
-windowed update of ``psf_gym.poisson.local`` switched on, the shell relaxation at radius 6,
-10 passes, ω 1.4), with session 5's (windows, no shell: ``multigrid.SHELL = False``),
-and at 50³ and at ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3), and with the UR5e
-obstacle arm (seven mesh hulls rasterized per step; only where robosuite's assets are
-installed, e.g. ``.venv-robosuite/bin/python benchmarks/bench_wrapper.py``). Medians over the steps
-of a rollout (and the total's 95th percentile and maximum, the tail a fixed control rate
+Static scene: raw env vs PSF-filtered env steps per second (same process, same seed, same
+adversarial nominal actions, rounds alternating between the two), and the median of the rounds'
+ratios. Dynamic scene: the whole per-step pipeline (occupancy + buffer + warm Poisson update +
+interior grading and ∂h/∂t + QP) broken down by stage, at the 100³ grid with ε = 0.1 for
+several warm tolerances (same run, ratio against 1e-4, the wrapper's default before session 6;
+with the largest error of the warm h against a tight solve of the same free set, relative to
+max h), with session 14's (``session14``: the solve on the whole grid instead of the free
+cells' bounding box, ``psf_gym.poisson._crop``; every earlier variant below runs on the whole
+grid too), with session 13's step around the solver (``session13``: the first free layer's mean
+a dense pass, the geom shapes built and validated anew every step, the thread count re-read at
+every kernel group), with session 12's coarse lists and shell threads (``lists12``:
+extrapolation lists deferred again after every hierarchy patch instead of kept, the shell
+serial below 65,536 free cells), with the loose update restricting its whole start residual
+instead of carrying the last restriction over (``mixed.CARRY_RESTRICTION = False``, session
+8's), with session 7's warm start (a float64 base with float32 corrections instead of the
+float32 loose update of ``psf_gym.poisson.mixed.solve_loose``: ``mixed.LOOSE = False``), with
+session 6's (the windowed update of ``psf_gym.poisson.local`` switched on, the shell relaxation
+at radius 6, 10 passes, ω 1.4), with session 5's (windows, no shell: ``multigrid.SHELL =
+False``), and at 50³ and at ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3), and with
+the UR5e obstacle arm (seven mesh hulls rasterized per step; only where robosuite's assets are
+installed, e.g. ``.venv-robosuite/bin/python benchmarks/bench_wrapper.py``). Medians over the
+steps of a rollout (and the total's 95th percentile and maximum, the tail a fixed control rate
 must absorb); the 100³ rows at ε = 0.1 run three rollouts each, round-robin, so that load drift
-(and the solver's load-dependent thread count) hits them alike. Then the field stage alone
-at 100³ (interior grading + ∂h/∂t, what runs around the solve) on two successive free sets
-of the moving scene, against session 13's (labels kept, the first free layer's mean a dense
-pass instead of a gather over its kept rows), session 10's (full labels fused with the fill,
-no labels kept) and the previous implementation (raster-sweep layers into fresh arrays, a
-copying ``update`` and the ∂h/∂t samples it computed).
+(and the solver's load-dependent thread count) hits them alike. Then the field stage alone at
+100³ (interior grading + ∂h/∂t, what runs around the solve) on two successive free sets of the
+moving scene, against session 13's (labels kept, the first free layer's mean a dense pass
+instead of a gather over its kept rows), session 10's (full labels fused with the fill, no
+labels kept) and the previous implementation (raster-sweep layers into fresh arrays, a copying
+``update`` and the ∂h/∂t samples it computed).
 
 Run: ``python benchmarks/bench_wrapper.py [--steps N] [--quick]``.
 """
@@ -58,7 +58,7 @@ from psf_gym.interior import (
     extend_interior_into,
 )
 from psf_gym.layer_labels import LayerLabels
-from psf_gym.poisson import _patch, _shell, _threads, local, mixed, multigrid, solve
+from psf_gym.poisson import _crop, _patch, _shell, _threads, local, mixed, multigrid, solve
 from psf_gym.poisson.level import set_lists
 from psf_gym.wrappers import PSFSafetyWrapper
 from psf_gym.wrappers.psf_safety import WARM_TOL
@@ -111,16 +111,17 @@ class _DenseMeanLabels(LayerLabels):
 @contextmanager
 def _warm_start(variant: tuple | None):
     """Temporarily switch to an earlier warm start ``(windows, shell, loose, carry[,
-    lists12[, session13]])``: the windowed update on/off, the shell relaxation's (radius,
-    passes, ω) or None for no shell, the float32 loose warm update (``mixed.LOOSE``) on/off,
-    the carried-over restriction of the loose update (``mixed.CARRY_RESTRICTION``) on/off,
-    (``lists12``) session 12's coarse lists and shell threads: each hierarchy patch defers the
-    extrapolation lists again (dense first use) instead of updating the kept ones, and the
-    shell relaxes on one thread below 65,536 free cells, and (``session13``) session 13's step
-    around the solver: the first free layer's mean a dense pass, every geom shape built and
-    validated anew each step, the thread count re-read from ``/proc/loadavg`` at every
-    kernel group, the unchanged-mask test by ``np.array_equal``; ``variant`` None keeps the
-    defaults."""
+    lists12[, session13]])``, each on the whole grid (no crop to the free cells' box,
+    ``psf_gym.poisson._crop``, session 15's): the windowed update on/off, the shell
+    relaxation's (radius, passes, ω) or None for no shell, the float32 loose warm update
+    (``mixed.LOOSE``) on/off, the carried-over restriction of the loose update
+    (``mixed.CARRY_RESTRICTION``) on/off, (``lists12``) session 12's coarse lists and shell
+    threads: each hierarchy patch defers the extrapolation lists again (dense first use)
+    instead of updating the kept ones, and the shell relaxes on one thread below 65,536 free
+    cells, and (``session13``) session 13's step around the solver: the first free layer's
+    mean a dense pass, every geom shape built and validated anew each step, the thread count
+    re-read from ``/proc/loadavg`` at every kernel group, the unchanged-mask test by
+    ``np.array_equal``; ``variant`` None keeps the defaults."""
     if variant is None:
         yield
         return
@@ -130,7 +131,8 @@ def _warm_start(variant: tuple | None):
     saved = (local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA,
              mixed.LOOSE, mixed.CARRY_RESTRICTION, _shell.PARALLEL_MIN_FREE,
              _patch._patch_lists, LayerLabels.first_free_mean, osim.GeomShapes.__call__,
-             _threads.RECHECK_S, pipeline_mod.masks_equal)
+             _threads.RECHECK_S, pipeline_mod.masks_equal, _crop.ENABLED)
+    _crop.ENABLED = False
     if session13:
         LayerLabels.first_free_mean = _DenseMeanLabels.first_free_mean
         osim.GeomShapes.__call__ = lambda self, data: osim.geom_shapes(self._model, data,
@@ -150,20 +152,21 @@ def _warm_start(variant: tuple | None):
         (local.ENABLED, multigrid.SHELL, _shell.RADIUS, _shell.PASSES, _shell.OMEGA,
          mixed.LOOSE, mixed.CARRY_RESTRICTION, _shell.PARALLEL_MIN_FREE,
          _patch._patch_lists, LayerLabels.first_free_mean, osim.GeomShapes.__call__,
-         _threads.RECHECK_S, pipeline_mod.masks_equal) = saved
+         _threads.RECHECK_S, pipeline_mod.masks_equal, _crop.ENABLED) = saved
 
 
-BASELINES = {"session13": (False, (8, 6, 1.3), True, True, False, True),
+BASELINES = {"session14": (False, (8, 6, 1.3), True, True),
+             "session13": (False, (8, 6, 1.3), True, True, False, True),
              "lists12": (False, (8, 6, 1.3), True, True, True),
              "nocarry": (False, (8, 6, 1.3), True, False),
              "session7": (False, (8, 6, 1.3), False, False),
              "session6": (True, (6, 10, 1.4), False, False),
              "noshell": (True, None, False, False)}
-"""Earlier warm starts timed in the same run: session 13's step around the solver (the
-default solver), session 12's coarse lists and shell threads (the default warm start
-otherwise), the loose update restricting its whole start residual
-(session 8's, on this session's field and shell code), session 7's default (the float64 base
-with a float32 correction), session 6's, session 5's (no shell)."""
+"""Earlier warm starts timed in the same run, all on the whole grid: session 14's (the default
+otherwise), session 13's step around the solver (the default solver), session 12's coarse lists
+and shell threads (the default warm start otherwise), the loose update restricting its whole
+start residual (session 8's, on this session's field and shell code), session 7's default (the
+float64 base with a float32 correction), session 6's, session 5's (no shell)."""
 
 
 def _dynamic_rows(resolution: float, eps: float, steps: int, warm_tol: float,

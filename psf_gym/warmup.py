@@ -9,7 +9,8 @@ that split the work between them:
 * ``poisson``: cold and warm multigrid solves (serial and parallel kernels, the global warm
   update and the opt-in windowed one, a loose warm chain from the previous results, constant
   and array forcing, a sphere moving through a 100³ box: the coarse levels' float32 kernels
-  and the hierarchy patch) and red-black SOR;
+  and the hierarchy patch; its faces blocked 8 cells deep, as the wrapper's buffer blocks
+  them, so that these solves also run cropped to the free cells' box) and red-black SOR;
 * ``envs``: a few filtered steps of every environment in both control modes (robot
   kinematics, surface sampling, rasterization and buffering, the field and its bounds, the
   interior grading, the fused filter front, the escape search, true distances), with the
@@ -73,18 +74,25 @@ def _warm_moving_sphere(n: int = 100, steps: int = 4) -> None:
     free only if its 8 children are), so the coarse kernels, their float32 overloads and the
     hierarchy patch compiled in the scene's first steps. At 100³ level 1 is above the
     parallel-kernel threshold and every coarse level keeps a free cell (a hierarchy that
-    lost one is rebuilt, not patched)."""
+    lost one is rebuilt, not patched). The faces are blocked 8 cells deep, as the wrapper's
+    buffer blocks them: the solves run on the free cells' 84³ box (``poisson._crop``), and
+    one warm start from an array takes the crop's copy-and-check path."""
     from psf_gym import poisson
 
     c = (np.arange(n) + 0.5) / n
     x, y, z = np.meshgrid(c, c, c, indexing="ij")
     inner = np.zeros((n, n, n), dtype=bool)
-    inner[1:-1, 1:-1, 1:-1] = True
+    inner[8:-8, 8:-8, 8:-8] = True
     out = None
     for s in range(steps):
         free = inner & ((x - 0.3 - s / n) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2 > 0.1 ** 2)
         out = poisson.solve(free, 2.0 / n, initial=out, tol=1e-6 if out is None else 3e-3)
     poisson.solve(free, 2.0 / n, initial=out, tol=1e-4)
+    poisson.solve(free, 2.0 / n, initial=out.h.copy(), tol=3e-3)
+    # A 3-cell jump: too many changed cells for the shell's row lists (breadth first).
+    jump = inner & ((x - 0.3 - (steps + 2) / n) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2
+                    > 0.1 ** 2)
+    poisson.solve(jump, 2.0 / n, initial=out, tol=3e-3)
 
 
 def _stand_in_solve(free, spacing, forcing=-1.0, initial=None, tol=1e-6, method="multigrid",

@@ -148,9 +148,9 @@ def test_loose_warm_update_falls_back_to_refinement(monkeypatch):
     free0, s = scene(24)
     free1, _ = scene(24, offset=0.5 / 24)
     cold = solve(free0, s, tol=1e-6)
-    real = km.residual_store_restrict
+    real = km.residual_store_restrict_at
     # A cycle that seems to raise the residual: a stall.
-    monkeypatch.setattr(km, "residual_store_restrict", lambda *a: real(*a) * 1e6)
+    monkeypatch.setattr(km, "residual_store_restrict_at", lambda *a: real(*a) * 1e6)
     calls = _spy_refine(monkeypatch)
     tol = 3.0 * mixed.SWITCH_REL
     out = solve(free1, s, initial=cold.h, tol=tol)

@@ -71,7 +71,9 @@ def test_moving_sphere_warm_up_patches_the_hierarchy_on_float32_coarse_levels(mo
     monkeypatch.setattr(hierarchy.Hierarchy, "_coarsen", counting)
     hierarchy.invalidate_cache()
     warmup._warm_moving_sphere()
-    assert rebuilt == [1]  # the cold solve's build only: every warm step patched
+    # The cold solve's build and the closing 3-cell jump's (too many changed cells to
+    # patch): every warm step in between patched.
+    assert rebuilt == [1, 1]
     for fn in (_patch._coefficients_par, _patch._coefficients_ser, _stencil.prolong_add_par,
                _stencil.residual_restrict_par, _stencil.residual_restrict_ser):
         assert any("float32" in str(s) for s in fn.signatures), fn

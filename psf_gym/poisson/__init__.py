@@ -10,6 +10,7 @@ idle, one thread when it is oversubscribed; see ``_threads``).
 from __future__ import annotations
 
 import time
+from functools import partial
 
 import numpy as np
 
@@ -88,7 +89,15 @@ def solve(
     if method == "auto":
         method = "torch" if device is not None else "multigrid"
     prob = validate(free, spacing, forcing, initial, tol, max_iter)
-    if method != "torch":
+    if method == "multigrid":
+        from psf_gym.poisson._crop import free_extent, solve_cropped
+        from psf_gym.poisson.multigrid import solve_multigrid
+
+        with kernel_threads():
+            # (On the free cells' box: see _crop. Validation found a free cell.)
+            h, res, it, ok = solve_cropped(prob, free_extent(prob.free),
+                                           partial(solve_multigrid, omega=omega))
+    elif method != "torch":
         with kernel_threads():
             h, res, it, ok = _solve_numba(prob, method, omega)
     else:

@@ -31,6 +31,9 @@ class Problem(NamedTuple):
         max_iter: Iteration cap, or None for the backend default.
         resume: ``initial`` came as a :class:`~psf_gym.poisson.result.PoissonResult` (its
             ``h``): the multigrid backend may continue from its own iterate of that solve.
+        out: Where a backend may store its answer (:meth:`answer`): ``(full, at, view)``,
+            ``view`` = the (nx, ny, nz) box of the C-contiguous float64 array ``full`` at
+            offset ``at`` (3,) int64 (a cropped solve, :mod:`._crop`), or None.
     """
 
     free: np.ndarray
@@ -43,10 +46,21 @@ class Problem(NamedTuple):
     tol: float
     max_iter: int | None
     resume: bool = False
+    out: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     @property
     def shape(self) -> tuple[int, int, int]:
         return self.free.shape
+
+    def answer(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(h, dst, at)``: the (nx, ny, nz) answer array ``h`` and where a kernel that
+        stores at an offset writes it (``h`` is the box of ``dst`` at ``at``): :attr:`out`,
+        else a fresh C-contiguous array with ``dst = h`` and a zero offset."""
+        if self.out is not None:
+            full, at, view = self.out
+            return view, full, at
+        h = np.empty(self.shape)
+        return h, h, np.zeros(3, dtype=np.int64)
 
 
 def validate(free, spacing, forcing, initial, tol, max_iter) -> Problem:

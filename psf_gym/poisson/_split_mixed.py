@@ -25,6 +25,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+_AT0 = np.zeros(3, dtype=np.int64)  # the offset of an uncropped answer
+
 
 @njit(inline="always")
 def _f64(v):
@@ -193,21 +195,22 @@ def pair_residuals(x, m, bc, inv_s2, i, j, q):
 
 
 @njit(inline="always", fastmath=False)
-def _store_rows(x, m, bc, inv_s2, h, i, j, sq, pair=None):
+def _store_rows(x, m, bc, inv_s2, h, at, n2, i, j, sq, pair=None):
     # ``_sum_rows`` with e = 0: the float64 residual of the float64 values of x (and, with
     # ``pair``, the residuals of the k-children pairs summed into it, as ``_defect_rows``).
-    n2 = h.shape[2]
+    # Natural cell (a, b, c) of the (n0, n1, n2) problem goes to h[at + (a, b, c)].
+    row = h[at[0] + i - 1, at[1] + j - 1]
+    k0 = at[2]
     for q in range(x.shape[3] - 1):
         re, ro, ve, vo = pair_residuals(x, m, bc, inv_s2, i, j, q)
         sq[q] += re * re + ro * ro
         if pair is not None:
             pair[q] += re + ro
-        h[i - 1, j - 1, 2 * q] = ve
+        row[k0 + 2 * q] = ve
         if 2 * q + 1 < n2:
-            h[i - 1, j - 1, 2 * q + 1] = vo
+            row[k0 + 2 * q + 1] = vo
 
 
-@njit(parallel=True, cache=True, fastmath=False)
 def residual_store(x, m, bc, inv_s2, h):
     """``h = x`` (float64, natural layout) and the squared float64 residual norm of that ``h``.
 
@@ -222,19 +225,27 @@ def residual_store(x, m, bc, inv_s2, h):
         ``||bc - A h||_2^2`` over the free cells: bitwise :func:`sum_residual_store` with a
         zero correction (same formula and order).
     """
+    return residual_store_at(x, m, bc, inv_s2, h, _AT0, h.shape[2])
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def residual_store_at(x, m, bc, inv_s2, h, at, n2):
+    """:func:`residual_store` into the box of ``h`` at offset ``at`` (3,) int64: natural cell
+    (a, b, c) of the (n0, n1, n2) problem is stored in ``h[at + (a, b, c)]`` (``n2``: the
+    problem's last axis; ``h`` C-contiguous, e.g. the full grid of a cropped solve)."""
     nh = x.shape[3] - 1
     acc = 0.0
     for i in prange(1, x.shape[1] - 1):
         sq = np.zeros(nh)
         for j in range(1, x.shape[2] - 1):
-            _store_rows(x, m, bc, inv_s2, h, i, j, sq)
+            _store_rows(x, m, bc, inv_s2, h, at, n2, i, j, sq)
         for q in range(nh):
             acc += sq[q]
     return acc
 
 
 @njit(inline="always", fastmath=False)
-def _store_restrict_plane(x, m, bc, inv_s2, h, rc, ci):
+def _store_restrict_plane(x, m, bc, inv_s2, h, at, n2, rc, ci):
     # ``_defect_plane`` writing h = x (float64) instead of the split residual.
     nf0 = x.shape[1] - 2
     nf1 = x.shape[2] - 2
@@ -251,7 +262,7 @@ def _store_restrict_plane(x, m, bc, inv_s2, h, rc, ci):
                 j = 2 * cj - 1 + dj
                 if j > nf1:
                     continue
-                _store_rows(x, m, bc, inv_s2, h, i, j, sq, pair)
+                _store_rows(x, m, bc, inv_s2, h, at, n2, i, j, sq, pair)
         for q in range(nh):
             rc[ci, cj, q + 1] = 0.125 * pair[q]
     acc = 0.0
@@ -260,7 +271,6 @@ def _store_restrict_plane(x, m, bc, inv_s2, h, rc, ci):
     return acc
 
 
-@njit(parallel=True, cache=True, fastmath=False)
 def residual_store_restrict(x, m, bc, inv_s2, h, rc):
     """:func:`residual_store` fused with the 8-child restriction of that residual into ``rc``.
 
@@ -273,7 +283,14 @@ def residual_store_restrict(x, m, bc, inv_s2, h, rc):
         summed per coarse plane); ``h`` and ``rc`` bitwise what :func:`residual_store` and
         :func:`defect_par` write.
     """
+    return residual_store_restrict_at(x, m, bc, inv_s2, h, _AT0, h.shape[2], rc)
+
+
+@njit(parallel=True, cache=True, fastmath=False)
+def residual_store_restrict_at(x, m, bc, inv_s2, h, at, n2, rc):
+    """:func:`residual_store_restrict` storing into the box of ``h`` at ``at`` (as
+    :func:`residual_store_at`)."""
     acc = 0.0
     for ci in prange(1, rc.shape[0] - 1):
-        acc += _store_restrict_plane(x, m, bc, inv_s2, h, rc, ci)
+        acc += _store_restrict_plane(x, m, bc, inv_s2, h, at, n2, rc, ci)
     return acc

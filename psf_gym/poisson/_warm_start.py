@@ -85,7 +85,8 @@ def patch_mask(prob: Problem, hier: Hierarchy) -> tuple[np.ndarray, int] | None:
         return None
     # (The cap keeps large changes off the serial patch kernels: on the 100^3 benchmark one
     # obstacle moved 1 cm changes 389 cells, all ten 5056.)
-    idx = np.empty((int(mg.PATCH_MAX_CHANGED * prob.free.size) + 16, 3), dtype=np.int64)
+    cap = max(int(mg.PATCH_MAX_CHANGED * prob.free.size), mg.PATCH_MIN_CHANGED)
+    idx = np.empty((cap, 3), dtype=np.int64)
     count = int(diff_mask_par(prob.free, prev, idx))
     if count > len(idx):
         return None

@@ -167,7 +167,8 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
         rel = kept_rel if count == 0 else math.inf
         go = rel > prob.tol
     prev = math.inf
-    h = np.empty(prob.shape)
+    h, dst, at = prob.answer()  # (a cropped solve stores straight into the full grid)
+    n2 = prob.shape[2]
     stored = False
     while go and it < max_iter:
         refresh_threads()
@@ -177,11 +178,12 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
         base.add_prolonged(coarse)
         base.sweep(base.dummy, bc, True, omega, NU_FINE)
         # The answer, its exact test and the next cycle's right-hand side in one pass.
-        r2 = km.residual_store_restrict(base.x, base.m, bc, inv_s2, h, coarse.b)
+        r2 = km.residual_store_restrict_at(base.x, base.m, bc, inv_s2, dst, at, n2, coarse.b)
         prev, rel, it, stored = rel, math.sqrt(r2) / prob.fnorm, it + 1, True
         go = rel > prob.tol and rel < STALL * prev
     if not stored:  # no cycle ran: ``rel`` is an estimate of the start's (or none)
-        rel = math.sqrt(km.residual_store(base.x, base.m, bc, inv_s2, h)) / prob.fnorm
+        rel = math.sqrt(km.residual_store_at(base.x, base.m, bc, inv_s2, dst, at, n2)
+                        ) / prob.fnorm
     if not math.isfinite(rel):
         raise _diverged(omega)
     if rel <= prob.tol or it >= max_iter:

@@ -67,7 +67,11 @@ finest level's split one). 2 after the last correction: same cycle count, +25% l
 sweeps."""
 PATCH_MAX_CHANGED = 0.002
 """A warm start whose mask differs from the cached one in at most this fraction of the cells
-patches the hierarchy around them (:mod:`._patch`) instead of rebuilding it."""
+(or :data:`PATCH_MIN_CHANGED` cells) patches the hierarchy around them (:mod:`._patch`)
+instead of rebuilding it."""
+PATCH_MIN_CHANGED = 256
+"""Changed cells that are always patched: a small grid (or a solve cropped to a small box,
+:mod:`._crop`) would otherwise rebuild after an obstacle moves a fraction of a cell."""
 SHELL = True
 """Warm starts (constant forcing, split finest level) over-relax a shell around the changed
 cells before the cycles (:mod:`._shell`) instead of one Gauss-Seidel pass next to them."""

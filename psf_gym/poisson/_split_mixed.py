@@ -199,16 +199,23 @@ def _store_rows(x, m, bc, inv_s2, h, at, n2, i, j, sq, pair=None):
     # ``_sum_rows`` with e = 0: the float64 residual of the float64 values of x (and, with
     # ``pair``, the residuals of the k-children pairs summed into it, as ``_defect_rows``).
     # Natural cell (a, b, c) of the (n0, n1, n2) problem goes to h[at + (a, b, c)].
-    row = h[at[0] + i - 1, at[1] + j - 1]
-    k0 = at[2]
-    for q in range(x.shape[3] - 1):
-        re, ro, ve, vo = pair_residuals(x, m, bc, inv_s2, i, j, q)
+    # The stores into h come in a second loop: inside the arithmetic loop (h is an array LLVM
+    # cannot prove distinct from x) they kept it scalar, as in _defect_rows: 1.9x slower at
+    # 100³ (residual_store_restrict alone, session 15).
+    nh = x.shape[3] - 1
+    for q in range(nh):
+        re, ro, _, _ = pair_residuals(x, m, bc, inv_s2, i, j, q)
         sq[q] += re * re + ro * ro
         if pair is not None:
             pair[q] += re + ro
-        row[k0 + 2 * q] = ve
-        if 2 * q + 1 < n2:
-            row[k0 + 2 * q + 1] = vo
+    row = h[at[0] + i - 1, at[1] + j - 1]
+    k0 = at[2]
+    half = n2 // 2
+    for q in range(half):
+        row[k0 + 2 * q] = _f64(x[0, i, j, q])
+        row[k0 + 2 * q + 1] = _f64(x[1, i, j, q + 1])
+    if n2 & 1:
+        row[k0 + n2 - 1] = _f64(x[0, i, j, half])
 
 
 def residual_store(x, m, bc, inv_s2, h):

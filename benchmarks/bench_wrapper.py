@@ -6,29 +6,30 @@ ratios. Dynamic scene: the whole per-step pipeline (occupancy + buffer + warm Po
 interior grading and ∂h/∂t + QP) broken down by stage, at the 100³ grid with ε = 0.1 for
 several warm tolerances (same run, ratio against 1e-4, the wrapper's default before session 6;
 with the largest error of the warm h against a tight solve of the same free set, relative to
-max h), with session 14's (``session14``: the solve on the whole grid instead of the free
-cells' bounding box, ``psf_gym.poisson._crop``; every earlier variant below runs on the whole
-grid too), with session 13's step around the solver (``session13``: the first free layer's mean
-a dense pass, the geom shapes built and validated anew every step, the thread count re-read at
-every kernel group), with session 12's coarse lists and shell threads (``lists12``:
-extrapolation lists deferred again after every hierarchy patch instead of kept, the shell
-serial below 65,536 free cells), with the loose update restricting its whole start residual
-instead of carrying the last restriction over (``mixed.CARRY_RESTRICTION = False``, session
-8's), with session 7's warm start (a float64 base with float32 corrections instead of the
-float32 loose update of ``psf_gym.poisson.mixed.solve_loose``: ``mixed.LOOSE = False``), with
-session 6's (the windowed update of ``psf_gym.poisson.local`` switched on, the shell relaxation
-at radius 6, 10 passes, ω 1.4), with session 5's (windows, no shell: ``multigrid.SHELL =
-False``), and at 50³ and at ε = 0.05 with the wrapper's default (``WARM_TOL``, 3e-3), and with
-the UR5e obstacle arm (seven mesh hulls rasterized per step; only where robosuite's assets are
-installed, e.g. ``.venv-robosuite/bin/python benchmarks/bench_wrapper.py``). Medians over the
-steps of a rollout (and the total's 95th percentile and maximum, the tail a fixed control rate
-must absorb); the 100³ rows at ε = 0.1 run three rollouts each, round-robin, so that load drift
-(and the solver's load-dependent thread count) hits them alike. Then the field stage alone at
-100³ (interior grading + ∂h/∂t, what runs around the solve) on two successive free sets of the
-moving scene, against session 13's (labels kept, the first free layer's mean a dense pass
-instead of a gather over its kept rows), session 10's (full labels fused with the fill, no
-labels kept) and the previous implementation (raster-sweep layers into fresh arrays, a copying
-``update`` and the ∂h/∂t samples it computed).
+max h), on the whole grid (``nocrop``: session 14's solve domain instead of the free cells'
+bounding box, ``psf_gym.poisson._crop``, with this session's kernels; every earlier variant
+below runs on the whole grid too), with session 13's step around the solver (``session13``: the
+first free layer's mean a dense pass, the geom shapes built and validated anew every step, the
+thread count re-read at every kernel group), with session 12's coarse lists and shell threads
+(``lists12``: extrapolation lists deferred again after every hierarchy patch instead of kept,
+the shell serial below 65,536 free cells), with the loose update restricting its whole start
+residual instead of carrying the last restriction over (``mixed.CARRY_RESTRICTION = False``,
+session 8's), with session 7's warm start (a float64 base with float32 corrections instead of
+the float32 loose update of ``psf_gym.poisson.mixed.solve_loose``: ``mixed.LOOSE = False``),
+with session 6's (the windowed update of ``psf_gym.poisson.local`` switched on, the shell
+relaxation at radius 6, 10 passes, ω 1.4), with session 5's (windows, no shell:
+``multigrid.SHELL = False``), and at 50³ and at ε = 0.05 with the wrapper's default
+(``WARM_TOL``, 3e-3), and with the UR5e obstacle arm (seven mesh hulls rasterized per step;
+only where robosuite's assets are installed, e.g. ``.venv-robosuite/bin/python
+benchmarks/bench_wrapper.py``). Medians over the steps of a rollout (and the total's 95th
+percentile and maximum, the tail a fixed control rate must absorb); the 100³ rows at ε = 0.1
+run three rollouts each, round-robin, so that load drift (and the solver's load-dependent
+thread count) hits them alike. Then the field stage alone at 100³ (interior grading + ∂h/∂t,
+what runs around the solve) on two successive free sets of the moving scene, against session
+13's (labels kept, the first free layer's mean a dense pass instead of a gather over its kept
+rows), session 10's (full labels fused with the fill, no labels kept) and the previous
+implementation (raster-sweep layers into fresh arrays, a copying ``update`` and the ∂h/∂t
+samples it computed).
 
 Run: ``python benchmarks/bench_wrapper.py [--steps N] [--quick]``.
 """
@@ -155,18 +156,19 @@ def _warm_start(variant: tuple | None):
          _threads.RECHECK_S, pipeline_mod.masks_equal, _crop.ENABLED) = saved
 
 
-BASELINES = {"session14": (False, (8, 6, 1.3), True, True),
+BASELINES = {"nocrop": (False, (8, 6, 1.3), True, True),
              "session13": (False, (8, 6, 1.3), True, True, False, True),
              "lists12": (False, (8, 6, 1.3), True, True, True),
              "nocarry": (False, (8, 6, 1.3), True, False),
              "session7": (False, (8, 6, 1.3), False, False),
              "session6": (True, (6, 10, 1.4), False, False),
              "noshell": (True, None, False, False)}
-"""Earlier warm starts timed in the same run, all on the whole grid: session 14's (the default
-otherwise), session 13's step around the solver (the default solver), session 12's coarse lists
-and shell threads (the default warm start otherwise), the loose update restricting its whole
-start residual (session 8's, on this session's field and shell code), session 7's default (the
-float64 base with a float32 correction), session 6's, session 5's (no shell)."""
+"""Earlier warm starts timed in the same run, all on the whole grid: the default otherwise
+(``nocrop``, session 14's solve domain), session 13's step around the solver (the default
+solver), session 12's coarse lists and shell threads (the default warm start otherwise), the
+loose update restricting its whole start residual (session 8's, on this session's field and
+shell code), session 7's default (the float64 base with a float32 correction), session 6's,
+session 5's (no shell)."""
 
 
 def _dynamic_rows(resolution: float, eps: float, steps: int, warm_tol: float,

@@ -188,7 +188,7 @@ def _dynamic_rows(resolution: float, eps: float, steps: int, warm_tol: float,
         if n >= 5 and len(errors) < error_checks and n % 5 == 0:
             pipe = env.pipeline
             exact = solve(pipe.free, env.grid.spacing, tol=1e-9).h
-            errors.append(float(np.abs(pipe._solution - exact).max() / exact.max()))
+            errors.append(float(np.abs(pipe.solution - exact).max() / exact.max()))
         if term or trunc:
             env.reset(seed=1)
     shape, samples = env.grid.shape[0], int(env.samples.movable.sum())

@@ -155,22 +155,39 @@ class SafetyFunction:
             raise InvalidInputError(f"h_new contains {bad} non-finite value(s) (NaN or inf)")
         self._replace(h, tn)
 
-    def advance(self, t: float, produce) -> None:
+    def advance(self, t: float, produce, out: np.ndarray | None = None) -> None:
         """:meth:`update` with samples that ``produce`` writes straight into the field.
 
         Args:
             t: Time stamp [s], > the current one.
-            produce: ``produce(h) -> int`` fills the fresh (nx, ny, nz) float64 array ``h``
-                with the new samples and returns its non-finite count, e.g. ``partial(
-                psf_gym.interior.extend_interior_into, h_solve, free, layers)`` (one pass
-                where :meth:`update` would take the extension's output and copy it).
+            produce: ``produce(h) -> int`` fills the (nx, ny, nz) float64 array ``h`` with
+                the new samples and returns the number of non-finite values among them, e.g.
+                ``partial(psf_gym.interior.extend_interior_into, h_solve, free, layers)``
+                (one pass where :meth:`update` would take the extension's output and copy
+                it).
+            out: The array ``produce`` writes (default: a fresh one), e.g. a fresh solve
+                that ``produce`` completes in place
+                (:func:`psf_gym.interior.extend_interior_in_place`): a C-contiguous,
+                writeable float64 array of the grid's shape that owns its memory, which the
+                field marks read-only and keeps (the caller must not write to it
+                afterwards). ``produce``'s count then stands for the whole array: it must
+                know every value it did not write to be finite.
 
         Raises:
-            InvalidParameterError: If ``t`` does not increase.
+            InvalidParameterError: If ``t`` does not increase or ``out`` cannot be handed
+                over.
             InvalidInputError: If ``produce`` reports non-finite samples.
         """
         tn = self._next_time(t)
-        h = np.empty_like(self._h)
+        if out is None:
+            h = np.empty_like(self._h)
+        else:
+            h = self._grid.check_array("out", out)
+            if not (h.dtype == np.float64 and h.flags.c_contiguous and h.flags.writeable
+                    and h.flags.owndata):
+                raise InvalidParameterError(
+                    "advance(out=...) needs a C-contiguous, writeable float64 array that "
+                    f"owns its memory; got dtype {h.dtype}, flags {h.flags}")
         bad = int(produce(h))
         if bad:
             raise InvalidInputError(f"the new samples contain {bad} non-finite value(s)")

@@ -117,6 +117,30 @@ def _fill_counting(h, label, slope, layers, out):
 
 
 @nb.njit(parallel=True, cache=True, boundscheck=False)
+def _fill_blocked(h, label, slope, layers):
+    """:func:`_fill` in place: only the occupied cells (label >= 1) of ``h`` are written,
+    with the same values; the free cells keep theirs (the labels are read, h is not).
+
+    A row without a free cell (the slabs a buffered workspace face blocks: ~40% of the
+    moving scene's grid) is one branch-free SIMD loop; the others store cell by cell.
+    """
+    nx, ny, nz = h.shape
+    for i in nb.prange(nx):
+        for j in range(ny):
+            lab, row = label[i, j], h[i, j]
+            low = lab[0]
+            for k in range(1, nz):
+                low = min(low, lab[k])
+            if low != 0:
+                for k in range(nz):
+                    row[k] = -slope * min(lab[k], layers)
+            else:
+                for k in range(nz):
+                    if lab[k] != 0:
+                        row[k] = -slope * min(lab[k], layers)
+
+
+@nb.njit(parallel=True, cache=True, boundscheck=False)
 def _layers_fill(label, h, layers, slope, out):
     """The y and z label passes of each slab, then its fill while the slab's labels are in
     cache (after :func:`~psf_gym.layer_labels._layers_x`); returns the non-finite count of
@@ -213,3 +237,34 @@ def extend_interior_into(h: np.ndarray, free: np.ndarray, layers: int, out: np.n
         label = np.empty(h.shape, dtype=np.int16)
         _layers_x(free, int(layers) + 1, label)
         return int(_layers_fill(label, h, int(layers), slope, out))
+
+
+def extend_interior_in_place(h: np.ndarray, free: np.ndarray, layers: int,
+                             labels: LayerLabels) -> int:
+    """:func:`extend_interior` written over ``h`` itself: its occupied cells get the graded
+    negative values, its free cells stay (bitwise the field :func:`extend_interior_into`
+    writes, without a pass that reads and copies every cell). Returns 0, the number of
+    non-finite values written (the slope is finite; ``h``'s free cells are the solver's,
+    which never returns a non-finite value), so that it serves as a producer of
+    :meth:`psf_gym.field.SafetyFunction.advance` with ``out=h``.
+
+    Args:
+        h: (nx, ny, nz) float64 C-contiguous, writeable Poisson solution, 0 on occupied cells
+            (e.g. a fresh :class:`~psf_gym.poisson.PoissonResult`'s ``h``, which then no
+            longer is 0 there).
+        free: (nx, ny, nz) bool, the free cells of that solve.
+        layers: Number of graded occupied layers, 1..100.
+        labels: :class:`~psf_gym.layer_labels.LayerLabels` of the previous masks.
+    """
+    _check_layers(layers)
+    free = np.ascontiguousarray(free, dtype=np.bool_)
+    if (free.shape != h.shape or h.dtype != np.float64 or not h.flags.c_contiguous
+            or not h.flags.writeable):
+        raise InvalidParameterError(
+            f"h must be a writeable C-contiguous float64 array of free's shape {free.shape}, "
+            f"got {h.dtype} {h.shape}")
+    with kernel_threads():
+        label = labels.labels(free, int(layers) + 1)
+        slope = max(labels.first_free_mean(h), 0.0)
+        _fill_blocked(h, label, slope, int(layers))
+    return 0

@@ -34,7 +34,7 @@ from psf_gym.buffer import buffer, discretization_margin
 from psf_gym.errors import EmptyFreeSpaceError, InvalidParameterError, UnknownOptionError
 from psf_gym.field import SafetyFunction
 from psf_gym.grid import VoxelGrid
-from psf_gym.interior import extend_interior, extend_interior_into
+from psf_gym.interior import extend_interior, extend_interior_in_place
 from psf_gym.layer_labels import LayerLabels
 from psf_gym.poisson import solve
 from psf_gym.shape_cache import ShapeCache
@@ -149,7 +149,6 @@ class PSFPipeline:
         self.interior_layers = int(interior_layers)
         self.psf: SafetyFunction | None = None
         self.free: np.ndarray | None = None
-        self._solution: np.ndarray | None = None  # the solver's h (0 on occupied cells)
         self._result = None  # its PoissonResult
         self._met_tol, self._residual = float("inf"), float("nan")
         self.skip_unchanged = bool(skip_unchanged)
@@ -231,17 +230,20 @@ class PSFPipeline:
             method=self.method,
         )
         t3 = time.perf_counter()
-        self._result, self._solution = res, res.h
+        self._result = res
         self._residual = float(res.residual)
         self._met_tol = self.warm_tol if warm else self.tol
         if not res.converged:
             self._met_tol = float("inf")
         if warm and self.interior_layers:
-            # The extension written straight into the field's new samples (∂h/∂t needs no
-            # pass: the field keeps the previous samples); the solver's own h stays the
-            # next warm start.
-            self.psf.advance(t, partial(extend_interior_into, res.h, free, self.interior_layers,
-                                        labels=self._labels))
+            # The solve's fresh h becomes the field's new samples, the extension written over
+            # its occupied cells only (∂h/∂t needs no pass: the field keeps the previous
+            # samples). It is still the next warm start: a warm start's occupied cells are
+            # ignored, and the solver continues from its own iterate (the free cells' values,
+            # unchanged here).
+            self.psf.advance(t, partial(extend_interior_in_place, free=free,
+                                        layers=self.interior_layers, labels=self._labels),
+                             out=res.h)
         elif warm:
             self.psf.update(res.h, t)  # (a copy: res.h is the next warm start)
         else:
@@ -256,11 +258,19 @@ class PSFPipeline:
             int(res.iterations), float(res.residual),
         )
 
+    @property
+    def solution(self) -> np.ndarray | None:
+        """The last solve's h (nx, ny, nz): the field's samples on the free cells, 0 on the
+        occupied ones (the interior extension undone); None before the first build."""
+        if self.psf is None:
+            return None
+        return np.where(self.free, self.psf.h, 0.0)
+
     def reset(self) -> None:
         """Forget the current PSF so the next build is a cold solve."""
         self.psf = None
         self.free = None
-        self._solution = self._result = None
+        self._result = None
         self._shapes.reset()
         self._labels.reset()
         self._met_tol, self._residual = float("inf"), float("nan")

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from psf_gym.errors import InvalidParameterError
+from psf_gym.errors import InvalidParameterError, PSFError
 from psf_gym.field import SafetyFunction
 from psf_gym.geometry import Sphere
 from psf_gym.grid import VoxelGrid
@@ -182,3 +182,60 @@ def test_field_advance_takes_the_fused_producer_and_checks_its_input():
     with pytest.raises(InvalidInputError, match="non-finite"):
         a.advance(0.2, partial(extend_interior_into, bad, moved, INTERIOR_LAYERS))
     assert a.t == 0.1  # a failed advance leaves the field as it was
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 12))
+def test_in_place_extension_is_bitwise_the_fill_and_keeps_its_labels(seed, layers):
+    from psf_gym.interior import extend_interior_in_place
+    from psf_gym.layer_labels import LayerLabels
+
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(v) for v in rng.integers(1, 14, 3))
+    kept = LayerLabels()
+    for _ in range(3):  # a sequence of masks: the kept labels are updated in between
+        free = rng.random(shape) < rng.uniform(0.05, 0.95)
+        h = np.where(free, rng.uniform(0.01, 1.0, shape), 0.0)
+        want = extend_interior(h, free, layers)
+        assert extend_interior_in_place(h, free, layers, kept) == 0
+        np.testing.assert_array_equal(h, want)
+    with pytest.raises(InvalidParameterError, match="writeable C-contiguous float64"):
+        extend_interior_in_place(h.astype(np.float32), free, layers, kept)
+
+
+def test_field_advance_into_a_given_array_and_the_pipeline_solution():
+    from functools import partial
+
+    from psf_gym.interior import extend_interior_in_place
+    from psf_gym.layer_labels import LayerLabels
+
+    grid = VoxelGrid((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (16, 16, 16))
+    free = ~grid.rasterize([Sphere((0.5, 0.5, 0.5), 0.2)])
+    free[[0, -1]] = free[:, [0, -1]] = free[:, :, [0, -1]] = False
+    moved = ~grid.rasterize([Sphere((0.55, 0.5, 0.5), 0.2)])
+    moved[[0, -1]] = moved[:, [0, -1]] = moved[:, :, [0, -1]] = False
+    h0, h1 = solve(free, grid.spacing).h, solve(moved, grid.spacing).h
+    a = SafetyFunction(grid, extend_interior(h0, free), t=0.0)
+    b = SafetyFunction(grid, extend_interior(h0, free), t=0.0)
+    labels = LayerLabels()
+    labels.labels(free, INTERIOR_LAYERS + 1)
+    mine = h1.copy()
+    a.advance(0.1, partial(extend_interior_in_place, free=moved, layers=INTERIOR_LAYERS,
+                           labels=labels), out=mine)
+    b.update(extend_interior(h1, moved), 0.1)
+    assert a.h is mine and not mine.flags.writeable
+    np.testing.assert_array_equal(a.h, b.h)
+    np.testing.assert_array_equal(a.dhdt_field, b.dhdt_field)
+    for bad in (mine, h1[::2], h1.astype(np.float32)):  # read-only, a view, another dtype
+        with pytest.raises(PSFError, match="out"):
+            a.advance(0.2, lambda h: 0, out=bad)
+    assert a.t == 0.1
+    # The pipeline's warm builds hand the solve's own array over; its solution property
+    # undoes the extension.
+    pipe = PSFPipeline(grid, 0.02, interior_layers=INTERIOR_LAYERS, warm_tol=3e-3)
+    for k in range(3):
+        pipe.build_from_shapes([Sphere((0.45 + 0.01 * k, 0.5, 0.5), 0.15)], t=0.1 * k)
+        sol = pipe.solution
+        assert not sol[~pipe.free].any() and np.all(sol[pipe.free] > 0)
+        np.testing.assert_array_equal(pipe.psf.h, extend_interior(sol, pipe.free))
+        assert pipe.psf.h is pipe._result.h or k == 0

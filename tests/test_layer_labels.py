@@ -154,6 +154,6 @@ def test_pipeline_labels_follow_a_moving_obstacle_and_pickle_empty():
     for k in range(4):
         pipe.build_from_shapes([Sphere([0.02 * k, 0.0, 1.0], 0.2)], t=0.01 * k)
         assert pipe._labels.last_update == ("full" if k == 0 else "box")
-        np.testing.assert_array_equal(pipe.psf.h, extend_interior(pipe._solution, pipe.free, 8))
+        np.testing.assert_array_equal(pipe.psf.h, extend_interior(pipe.solution, pipe.free, 8))
     clone = pickle.loads(pickle.dumps(pipe._labels))
     assert clone._label is None

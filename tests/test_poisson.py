@@ -575,7 +575,8 @@ def test_split_load_and_store_match_a_numpy_reference(shape, seed, clamp):
     assert sio.load_counting(counted.x, src, counted.m, counts) == bad
     np.testing.assert_array_equal(counted.x[~ghosts], _split_reference(src, free, -np.inf)[
         ~ghosts])
-    was_free = src != 0.0  # the rule: free now and 0 before, or blocked now and not 0
+    # The rule: free now and <= 0 before, or blocked now and > 0 (or NaN) before.
+    was_free = ~(src <= 0.0)
     assert counts.sum() == np.count_nonzero(free != was_free)
     x = rng.normal(size=spl.x.shape)
     out = np.full(shape, np.nan)

@@ -151,7 +151,7 @@ def test_pipeline_warm_builds_carry_the_iterate_over(resumed):
     for k in range(5):
         pipe.build_from_shapes([table, Sphere((0.3 - 0.01 * k, 0.0, 1.0), 0.3)], t=0.1 * k)
         masks.append(pipe.free.copy())
-        sols.append(pipe._solution)
+        sols.append(pipe.solution)
     assert len(resumed) == 3  # every warm build but the first after the cold one
     ref = _chain(masks, grid.spacing, LOOSE_TOL, as_result=False)
     for a, r in zip(sols[1:], ref, strict=True):

@@ -43,7 +43,7 @@ def _load_row(dst, src, m, lo, clamp, i, j):
         dst[0, i + 1, j + 1, q] = we
         dst[1, i + 1, j + 1, q + 1] = wo
         bad += be + bo
-        c += (1 if fe == (ve == 0.0) else 0) + (1 if fo == (vo == 0.0) else 0)
+        c += (1 if fe == (ve <= 0.0) else 0) + (1 if fo == (vo <= 0.0) else 0)
     if n2 & 1:  # the last even cell; its odd partner would lie beyond the grid
         ve = src[i, j, n2 - 1]
         fe = m[0, i + 1, j + 1, half] != 0
@@ -51,7 +51,7 @@ def _load_row(dst, src, m, lo, clamp, i, j):
         dst[0, i + 1, j + 1, half] = we
         dst[1, i + 1, j + 1, half + 1] = 0.0
         bad += be
-        c += 1 if fe == (ve == 0.0) else 0
+        c += 1 if fe == (ve <= 0.0) else 0
     return bad, c
 
 
@@ -75,7 +75,7 @@ def load(dst, src, m, lo):
 def load_counting(dst, src, m, counts):
     """:func:`load` (no clamp) that also counts, per plane, the cells whose state changed.
 
-    A free cell with ``src == 0`` was blocked before, a blocked one with ``src != 0`` was free
+    A free cell with ``src <= 0`` was blocked before, a blocked one with ``src > 0`` was free
     (the rule of ``_warm.find_changed``): the warm start's change detection rides on the pass
     that reads ``src`` anyway instead of a second, serial one.
 
@@ -119,7 +119,7 @@ def gather_changed(src, m, counts, idx):
             for k in range(src.shape[2]):
                 par = k & 1
                 free = m[par, i + 1, j + 1, (k >> 1) + par] != 0
-                if free == (src[i, j, k] == 0.0):
+                if free == (src[i, j, k] <= 0.0):
                     idx[c, 0] = i + 1
                     idx[c, 1] = j + 1
                     idx[c, 2] = k + 1

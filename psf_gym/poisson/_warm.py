@@ -20,7 +20,9 @@ from numba import njit, prange
 def find_changed(src, m, idx):
     """Cells whose state changed between ``src`` (previous h) and the mask ``m``.
 
-    A free cell with ``src == 0`` was blocked before; a blocked cell with ``src != 0`` was free.
+    A free cell with ``src <= 0`` was blocked before; a blocked cell with ``src > 0`` was free
+    (a PSF is positive on its free cells; its occupied ones hold 0, or negative values after
+    the interior extension of :mod:`psf_gym.interior`, as the pipeline's warm starts do).
 
     Args:
         src: (n0, n1, n2) previous solution.
@@ -35,7 +37,7 @@ def find_changed(src, m, idx):
         for j in range(src.shape[1]):
             for k in range(src.shape[2]):
                 free = m[i + 1, j + 1, k + 1] != 0
-                if free == (src[i, j, k] == 0.0):
+                if free == (src[i, j, k] <= 0.0):
                     if count < idx.shape[0]:
                         idx[count, 0] = i + 1
                         idx[count, 1] = j + 1

@@ -63,9 +63,36 @@ def warm_poisson() -> None:
             step = free.copy()
             step[n // 2, n // 2, 1:n // k] = False
             out = poisson.solve(step, spacing, initial=out, tol=3e-3)
+        # A read-only warm start, as a pipeline's field samples are (numba compiles read-only
+        # arrays apart): loose, tight and SOR.
+        frozen = out.h.copy()
+        frozen.setflags(write=False)
+        poisson.solve(moved, spacing, initial=frozen, tol=3e-3)
+        poisson.solve(moved, spacing, initial=frozen, tol=1e-4)
+        poisson.solve(moved, spacing, initial=frozen, method="sor", tol=1e-3)
         poisson.solve(free, spacing, forcing=np.full(free.shape, -1.0))
         poisson.solve(free, spacing, method="sor", tol=1e-3)
+        _warm_alternating(n)
     _warm_moving_sphere()
+
+
+def _warm_alternating(n: int, steps: int = 4) -> None:
+    """Two warm chains of a moving sphere, loose and tight, taking turns on one thread (as
+    two pipelines of a ``DummyVecEnv`` do): neither continues from its own iterate, so each
+    loads its warm start, a pipeline's read-only field samples with negative values on the
+    blocked cells, and on these small grids the shell is too large for its cell cap."""
+    from psf_gym import poisson
+
+    c = (np.arange(n) + 0.5) / n
+    x, y, z = np.meshgrid(c, c, c, indexing="ij")
+    chains: dict[float, np.ndarray | None] = {3e-3: None, 1e-4: None}
+    for k in range(steps):
+        free = (x - 0.5 - 0.01 * k) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2 > 0.15 ** 2
+        for tol, init in chains.items():
+            h = poisson.solve(free, 1.0 / n, initial=init, tol=1e-6 if init is None else tol).h
+            h[~free] = -0.01  # (the interior extension's sign)
+            h.setflags(write=False)
+            chains[tol] = h
 
 
 def _warm_moving_sphere(n: int = 100, steps: int = 4) -> None:
@@ -87,10 +114,12 @@ def _warm_moving_sphere(n: int = 100, steps: int = 4) -> None:
     for s in range(steps):
         free = inner & ((x - 0.3 - s / n) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2 > 0.1 ** 2)
         out = poisson.solve(free, 2.0 / n, initial=out, tol=1e-6 if out is None else 3e-3)
-    poisson.solve(free, 2.0 / n, initial=out, tol=1e-4)
+    # A tight step (its shell on the float64 finest level), then a loose one from an array.
+    free = inner & ((x - 0.3 - steps / n) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2 > 0.1 ** 2)
+    out = poisson.solve(free, 2.0 / n, initial=out, tol=1e-4)
     poisson.solve(free, 2.0 / n, initial=out.h.copy(), tol=3e-3)
     # A 3-cell jump: too many changed cells for the shell's row lists (breadth first).
-    jump = inner & ((x - 0.3 - (steps + 2) / n) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2
+    jump = inner & ((x - 0.3 - (steps + 3) / n) ** 2 + (y - 0.5) ** 2 + (z - 0.5) ** 2
                     > 0.1 ** 2)
     poisson.solve(jump, 2.0 / n, initial=out, tol=3e-3)
 

@@ -25,11 +25,12 @@ benchmarks/bench_wrapper.py``). Medians over the steps of a rollout (and the tot
 percentile and maximum, the tail a fixed control rate must absorb); the 100³ rows at ε = 0.1
 run three rollouts each, round-robin, so that load drift (and the solver's load-dependent
 thread count) hits them alike. Then the field stage alone at 100³ (interior grading + ∂h/∂t,
-what runs around the solve) on two successive free sets of the moving scene, against session
-13's (labels kept, the first free layer's mean a dense pass instead of a gather over its kept
-rows), session 10's (full labels fused with the fill, no labels kept) and the previous
-implementation (raster-sweep layers into fresh arrays, a copying ``update`` and the ∂h/∂t
-samples it computed).
+what runs around the solve) on two successive free sets of the moving scene, ours (the
+extension written over the solve's own array, occupied cells only) against session 14's (a fill
+pass from the solve into a fresh array), session 13's (that, and the first free layer's mean a
+dense pass instead of a gather over its kept rows), session 10's (full labels fused with the
+fill, no labels kept) and the previous implementation (raster-sweep layers into fresh arrays, a
+copying ``update`` and the ∂h/∂t samples it computed).
 
 Run: ``python benchmarks/bench_wrapper.py [--steps N] [--quick]``.
 """
@@ -56,6 +57,7 @@ from psf_gym.interior import (
     _fill,
     _first_free_mean,
     extend_interior,
+    extend_interior_in_place,
     extend_interior_into,
 )
 from psf_gym.layer_labels import LayerLabels
@@ -274,11 +276,16 @@ def _previous_layers(free, layers, label):
 
 def field_stage(repeats: int) -> dict:
     """Interior grading + ∂h/∂t at 100³ on two successive dynamic-scene free sets (each call
-    switches to the other: one step's change): ours (labels kept and updated in the box
-    around the change, :class:`psf_gym.layer_labels.LayerLabels`, with the first free layer's
-    rows, :mod:`psf_gym.first_free`) vs session 13's (the first free layer's mean a dense
-    pass over mask and h) vs session 10's (the full labels, fused slab by slab with the fill)
-    vs the previous implementation."""
+    switches to the other: one step's change): ours (the extension written over the solve's
+    own fresh array, occupied cells only, :func:`psf_gym.interior.extend_interior_in_place`;
+    the labels kept and updated in the box around the change,
+    :class:`psf_gym.layer_labels.LayerLabels`, with the first free layer's rows,
+    :mod:`psf_gym.first_free`) vs session 14's (a fill pass that reads the solve and writes
+    the field's fresh array, :func:`psf_gym.interior.extend_interior_into`) vs session 13's
+    (that, and the first free layer's mean a dense pass over mask and h) vs session 10's (the
+    full labels, fused slab by slab with the fill) vs the previous implementation. The copy
+    of the solve that ours writes over is made outside the timed call (in the pipeline it is
+    the solve's answer)."""
     env = PSFSafetyWrapper(gym.make(DYNAMIC), resolution=0.02)
     env.reset(seed=0)
     masks = []
@@ -289,48 +296,60 @@ def field_stage(repeats: int) -> dict:
     env.close()
     sols = [solve(free, grid.spacing).h for free in masks]
     psf = SafetyFunction(grid, extend_interior(sols[0], masks[0]))
-    clock, labels, dense = [0.0], LayerLabels(), _DenseMeanLabels()
-    calls = {"ours": 0, "session13": 0, "session10": 0, "previous": 0}
-    labels.labels(masks[0], INTERIOR_LAYERS + 1)
-    dense.labels(masks[0], INTERIOR_LAYERS + 1)
+    clock = [0.0]
+    kept = {"ours": LayerLabels(), "session14": LayerLabels(), "session13": _DenseMeanLabels()}
+    for labels in kept.values():
+        labels.labels(masks[0], INTERIOR_LAYERS + 1)
+    calls = dict.fromkeys(("ours", "session14", "session13", "session10", "previous"), 0)
 
     def switch(name: str) -> int:  # each case alternates between the two masks
         calls[name] += 1
         clock[0] += 0.01
         return calls[name] % 2
 
-    def advance(kept: LayerLabels | None) -> None:
-        n = switch("session10" if kept is None else "ours" if kept is labels else "session13")
-        # what PSFPipeline runs on a warm build
-        psf.advance(clock[0], partial(extend_interior_into, sols[n], masks[n], INTERIOR_LAYERS,
-                                      labels=kept))
+    def in_place():
+        n = switch("ours")
+        h = sols[n].copy()  # (untimed: the solve's fresh answer)
+        return partial(psf.advance, clock[0], partial(
+            extend_interior_in_place, free=masks[n], layers=INTERIOR_LAYERS,
+            labels=kept["ours"]), out=h)
 
-    def previous() -> None:
+    def into(name: str):
+        n = switch(name)
+        labels = kept.get(name)  # (session 10's: none kept)
+        return partial(psf.advance, clock[0], partial(
+            extend_interior_into, sols[n], masks[n], INTERIOR_LAYERS, labels=labels))
+
+    def previous():
         n = switch("previous")
-        free, h = masks[n], sols[n]
-        label = np.empty(grid.shape, dtype=np.int16)
-        _previous_layers(free, INTERIOR_LAYERS, label)
-        out = np.empty_like(h)
-        slope = max(float(_first_free_mean(h, free.view(np.uint8))), 0.0)
-        _fill(h, label, slope, INTERIOR_LAYERS, out)
-        psf.update(out, clock[0])
-        psf.dhdt_field  # noqa: B018 (the ∂h/∂t samples, which the session-3 update computed)
 
-    cases = {"ours": partial(advance, labels), "session13": partial(advance, dense),
-             "session10": partial(advance, None), "previous": previous}
+        def run() -> None:
+            free, h = masks[n], sols[n]
+            label = np.empty(grid.shape, dtype=np.int16)
+            _previous_layers(free, INTERIOR_LAYERS, label)
+            out = np.empty_like(h)
+            slope = max(float(_first_free_mean(h, free.view(np.uint8))), 0.0)
+            _fill(h, label, slope, INTERIOR_LAYERS, out)
+            psf.update(out, clock[0])
+            psf.dhdt_field  # noqa: B018 (the ∂h/∂t samples, which the session-3 update made)
+        return run
+
+    cases = {"ours": in_place, "session14": partial(into, "session14"),
+             "session13": partial(into, "session13"), "session10": partial(into, "session10"),
+             "previous": previous}
     times: dict[str, list[float]] = {k: [] for k in cases}
-    for fn in cases.values():
-        fn()
+    for setup in cases.values():
+        setup()()
     for _ in range(repeats):  # interleaved: all see the same machine load
-        for name, fn in cases.items():
+        for name, setup in cases.items():
+            run = setup()
             t0 = time.perf_counter()
-            fn()
+            run()
             times[name].append(time.perf_counter() - t0)
-    assert labels.last_update == "box"
+    assert all(labels.last_update == "box" for labels in kept.values())
     res = {k: float(np.median(v)) * 1e3 for k, v in times.items()}
-    res["ratio_previous_vs_ours"] = res["previous"] / res["ours"]
-    res["ratio_session10_vs_ours"] = res["session10"] / res["ours"]
-    res["ratio_session13_vs_ours"] = res["session13"] / res["ours"]
+    for name in ("previous", "session10", "session13", "session14"):
+        res[f"ratio_{name}_vs_ours"] = res[name] / res["ours"]
     return res
 
 
@@ -392,7 +411,9 @@ def main(quick: bool = False, steps: int | None = None) -> dict:
     figures["dynamic_100_eps0.1"] = figures[f"dynamic_100_eps0.1_tol{WARM_TOL:g}"]
     f = figures["field_stage_100"]
     print(f"field stage at 100³ (interior + dh/dt, one step's mask change): ours "
-          f"{f['ours']:.2f} ms, session 13's (dense first-free mean) {f['session13']:.2f} ms "
+          f"{f['ours']:.2f} ms, session 14's (a fill pass into a fresh array) "
+          f"{f['session14']:.2f} ms ({f['ratio_session14_vs_ours']:.2f}x), session 13's "
+          f"(and a dense first-free mean) {f['session13']:.2f} ms "
           f"({f['ratio_session13_vs_ours']:.2f}x), session 10's (full labels) "
           f"{f['session10']:.2f} ms "
           f"({f['ratio_session10_vs_ours']:.2f}x), previous {f['previous']:.2f} ms "

@@ -42,7 +42,10 @@ def solve(
     non-free cell and every (ghost) cell outside the grid holds ``h = 0``. With ``f < 0`` on the
     free set (the PSF case) the solution is > 0 on every free cell (discrete maximum
     principle: every free component borders a Dirichlet cell). Any finite forcing is accepted;
-    the solution then has no sign guarantee.
+    the solution then has no sign guarantee. Multigrid runs on the bounding box of the free
+    cells when that box is at most 85% of the grid (:mod:`psf_gym.poisson._crop`; e.g. a
+    workspace whose faces the ε-buffer blocks): every cell outside it is blocked, so it is the
+    same discrete problem, and the answer comes back on the whole grid.
 
     Args:
         free: (nx, ny, nz) bool mask, True = free cell (unknown).
@@ -51,9 +54,9 @@ def solve(
             are ignored. Must be finite.
         initial: Optional (nx, ny, nz) warm start (e.g. the previous solve's ``h``); its values
             on non-free cells are ignored. Must be finite. With multigrid and constant forcing
-            the solver diffs ``free`` against the mask of its previous solve of this shape
-            (thread-local state): it patches the multigrid hierarchy around a small change
-            and over-relaxes a shell around the changed cells before the global cycles
+            the solver diffs ``free`` against the mask of its previous solve of this shape (or
+            of this box; thread-local state): it patches the multigrid hierarchy around a
+            small change and over-relaxes a shell around the changed cells before the global cycles
             (:mod:`psf_gym.poisson._shell`); two opt-in variants work in windows around them
             (:mod:`psf_gym.poisson.local`, :mod:`psf_gym.poisson.composite`, both off by
             default: slower than the global cycles after the shell). The reported residual

@@ -7,15 +7,17 @@ of a session stalls for it. ``python -m psf_gym.warmup`` does it up front, in tw
 that split the work between them:
 
 * ``poisson``: cold and warm multigrid solves (serial and parallel kernels, the global warm
-  update and the opt-in windowed one, a loose warm chain from the previous results, constant
-  and array forcing, a sphere moving through a 100³ box: the coarse levels' float32 kernels
-  and the hierarchy patch; its faces blocked 8 cells deep, as the wrapper's buffer blocks
-  them, so that these solves also run cropped to the free cells' box) and red-black SOR;
+  update and the opt-in windowed one, a loose warm chain from the previous results, a
+  sphere moving through a 100³ box: the coarse levels' float32 kernels and the hierarchy
+  patch; its faces blocked 8 cells deep, as the wrapper's buffer blocks them, so that these
+  solves also run cropped to the free cells' box);
 * ``envs``: a few filtered steps of every environment in both control modes (robot
   kinematics, surface sampling, rasterization and buffering, the field and its bounds, the
   interior grading, the fused filter front, the escape search, true distances), with the
   Poisson solve replaced by a stand-in so that this process does not compile the solver's
-  kernels a second time.
+  multigrid kernels a second time; then red-black SOR, array forcing and two alternating
+  warm chains, which the ``poisson`` part would otherwise run last, so that the two
+  processes end closer together (cold: 129 and 110 s, against 183 and 96 s before).
 
 The test suite runs it before its xdist workers start (``tests/conftest.py``), so that the two
 workers do not both compile the same kernels.
@@ -35,16 +37,13 @@ PARTS = ("poisson", "envs")
 
 
 def warm_poisson() -> None:
-    """Solve small PSF problems the ways the package does (cold, warm, SOR, array forcing)."""
+    """Solve small PSF problems the ways the package's multigrid does (cold and warm)."""
     from psf_gym import poisson
     from psf_gym.poisson import local
 
     default_windows = local.ENABLED
-    rng = np.random.default_rng(0)
-    for n in (20, 40):  # 40^3 is above the parallel-kernel threshold (32^3 cells)
-        free = rng.random((n, n, n)) > 0.1
-        free[[0, -1]] = free[:, [0, -1]] = free[:, :, [0, -1]] = False
-        spacing = 2.0 / n
+    for free, spacing in _random_problems():
+        n = free.shape[0]
         ref = poisson.solve(free, spacing)
         moved = free.copy()
         moved[n // 2, n // 2, 1:n // 2] = False
@@ -64,16 +63,37 @@ def warm_poisson() -> None:
             step[n // 2, n // 2, 1:n // k] = False
             out = poisson.solve(step, spacing, initial=out, tol=3e-3)
         # A read-only warm start, as a pipeline's field samples are (numba compiles read-only
-        # arrays apart): loose, tight and SOR.
+        # arrays apart): loose and tight (SOR's: warm_poisson_side).
         frozen = out.h.copy()
         frozen.setflags(write=False)
         poisson.solve(moved, spacing, initial=frozen, tol=3e-3)
         poisson.solve(moved, spacing, initial=frozen, tol=1e-4)
-        poisson.solve(moved, spacing, initial=frozen, method="sor", tol=1e-3)
-        poisson.solve(free, spacing, forcing=np.full(free.shape, -1.0))
-        poisson.solve(free, spacing, method="sor", tol=1e-3)
-        _warm_alternating(n)
     _warm_moving_sphere()
+
+
+def _random_problems():
+    """Random 20³ and 40³ free sets (40³ is above the parallel-kernel threshold, 32³ cells)."""
+    rng = np.random.default_rng(0)
+    for n in (20, 40):
+        free = rng.random((n, n, n)) > 0.1
+        free[[0, -1]] = free[:, [0, -1]] = free[:, :, [0, -1]] = False
+        yield free, 2.0 / n
+
+
+def warm_poisson_side() -> None:
+    """Red-black SOR (from zero and from a read-only warm start), array forcing and the
+    alternating warm chains: the solver's warm-up that runs in the ``envs`` process, after
+    its environments, where the multigrid kernels they share with :func:`warm_poisson` are
+    by then mostly in the cache."""
+    from psf_gym import poisson
+
+    for free, spacing in _random_problems():
+        poisson.solve(free, spacing, method="sor", tol=1e-3)
+        frozen = np.where(free, 0.01, 0.0)
+        frozen.setflags(write=False)
+        poisson.solve(free, spacing, initial=frozen, method="sor", tol=1e-3)
+        poisson.solve(free, spacing, forcing=np.full(free.shape, -1.0))
+        _warm_alternating(free.shape[0])
 
 
 def _warm_alternating(n: int, steps: int = 4) -> None:
@@ -146,6 +166,7 @@ def warm_envs(steps: int = 3) -> None:
         run_episode(env_id, "adversarial:random", filter_on=True, seed=0, max_steps=steps,
                     wrapper_kwargs={"occupancy": "depth"})
     _warm_escape(ENV_IDS[1])
+    warm_poisson_side()
 
 
 def _warm_escape(env_id: str) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 
+import numpy as np
 import pytest
 
 from psf_gym import warmup
@@ -29,7 +30,6 @@ def test_a_failing_part_raises_naming_it(monkeypatch, tmp_path):
 
 
 def test_stand_in_solve_keeps_the_solver_contract():
-    import numpy as np
 
     free = np.zeros((4, 4, 4), dtype=bool)
     free[1:3, 1:3, 1:3] = True
@@ -77,3 +77,15 @@ def test_moving_sphere_warm_up_patches_the_hierarchy_on_float32_coarse_levels(mo
     for fn in (_patch._coefficients_par, _patch._coefficients_ser, _stencil.prolong_add_par,
                _stencil.residual_restrict_par, _stencil.residual_restrict_ser):
         assert any("float32" in str(s) for s in fn.signatures), fn
+
+
+def test_side_warm_up_runs_sor_array_forcing_and_read_only_warm_starts(record_calls):
+    from psf_gym import poisson
+
+    seen = record_calls(poisson, "solve")
+    warmup.warm_poisson_side()
+    methods = {r.method for r in seen}
+    assert methods == {"sor", "multigrid"}
+    assert all(np.isfinite(r.h).all() for r in seen)
+    # 2 grids x (SOR from zero, SOR from a read-only start, array forcing, 2 x 4 alternating)
+    assert len(seen) == 2 * (3 + 8)

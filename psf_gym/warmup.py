@@ -17,7 +17,10 @@ that split the work between them:
   Poisson solve replaced by a stand-in so that this process does not compile the solver's
   multigrid kernels a second time; then red-black SOR, array forcing and two alternating
   warm chains, which the ``poisson`` part would otherwise run last, so that the two
-  processes end closer together (cold: 129 and 110 s, against 183 and 96 s before).
+  processes end closer together (cold: 129 and 110 s, against 183 and 96 s before). The
+  two then compile overloads of the same kernels at the same time, so each part's process
+  serializes numba's cache saves (:mod:`psf_gym._numba_cache`): otherwise one's index write
+  can drop the other's entry.
 
 The test suite runs it before its xdist workers start (``tests/conftest.py``), so that the two
 workers do not both compile the same kernels.
@@ -30,14 +33,43 @@ import subprocess
 import sys
 import time
 from collections.abc import Sequence
+from contextlib import contextmanager
 
 import numpy as np
+
+from psf_gym._numba_cache import serialize_cache_saves
 
 PARTS = ("poisson", "envs")
 
 
+@contextmanager
+def _all_threads():
+    """Every core for the enclosed solves, whatever the load. The split finest level picks
+    its relaxation kernel by the thread count (``sweep_par`` on several threads, else
+    ``sweep_ser``; :class:`~psf_gym.poisson.split_level.SplitFine`): side by side with the
+    other part, the ``"auto"`` rule would keep one thread, the parallel kernel would not be
+    compiled, and a solve on an idle machine would compile it in its first steps (a 3 s
+    reset, ``benchmarks/bench_first_steps.py``). The serial kernel's overloads are compiled
+    all the same, by the levels below the parallel threshold (20³)."""
+    import numba
+
+    from psf_gym.poisson import _threads
+
+    mode = _threads.thread_mode()
+    _threads.set_threads(numba.config.NUMBA_NUM_THREADS)
+    try:
+        yield
+    finally:
+        _threads.set_threads(mode)
+
+
 def warm_poisson() -> None:
     """Solve small PSF problems the ways the package's multigrid does (cold and warm)."""
+    with _all_threads():
+        _warm_poisson()
+
+
+def _warm_poisson() -> None:
     from psf_gym import poisson
     from psf_gym.poisson import local
 
@@ -87,13 +119,18 @@ def warm_poisson_side() -> None:
     by then mostly in the cache."""
     from psf_gym import poisson
 
-    for free, spacing in _random_problems():
-        poisson.solve(free, spacing, method="sor", tol=1e-3)
-        frozen = np.where(free, 0.01, 0.0)
-        frozen.setflags(write=False)
-        poisson.solve(free, spacing, initial=frozen, method="sor", tol=1e-3)
-        poisson.solve(free, spacing, forcing=np.full(free.shape, -1.0))
-        _warm_alternating(free.shape[0])
+    with _all_threads():
+        for free, spacing in _random_problems():
+            _warm_side(poisson, free, spacing)
+
+
+def _warm_side(poisson, free: np.ndarray, spacing: float) -> None:
+    poisson.solve(free, spacing, method="sor", tol=1e-3)
+    frozen = np.where(free, 0.01, 0.0)
+    frozen.setflags(write=False)
+    poisson.solve(free, spacing, initial=frozen, method="sor", tol=1e-3)
+    poisson.solve(free, spacing, forcing=np.full(free.shape, -1.0))
+    _warm_alternating(free.shape[0])
 
 
 def _warm_alternating(n: int, steps: int = 4) -> None:
@@ -249,6 +286,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     parts = args.part or list(PARTS)
     if args.in_process:
+        # The parts compile overlapping kernels side by side: numba's index saves must not
+        # interleave (psf_gym._numba_cache).
+        serialize_cache_saves()
         for part in parts:
             _WARMERS[part]()
         return 0

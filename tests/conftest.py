@@ -8,12 +8,18 @@ import warnings
 import pytest
 from hypothesis import settings
 
+from psf_gym._numba_cache import serialize_cache_saves
+
 # HYPOTHESIS_PROFILE=ci (set by .ci/run): the property tests draw the same examples on every
 # run, so a landing is not decided by a random draw (a draw that fails there is a bug older
 # than the change under test). Local runs keep drawing new examples: that is where rare
 # inputs turn up (session 9's degenerate triangle).
 settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+
+# The xdist workers compile what the warm-up left out, at times the same kernels at once:
+# their numba cache saves must not interleave (psf_gym._numba_cache).
+serialize_cache_saves()
 
 
 @pytest.fixture

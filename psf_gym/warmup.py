@@ -17,10 +17,11 @@ that split the work between them:
   Poisson solve replaced by a stand-in so that this process does not compile the solver's
   multigrid kernels a second time; then red-black SOR, array forcing and two alternating
   warm chains, which the ``poisson`` part would otherwise run last, so that the two
-  processes end closer together (cold: 129 and 110 s, against 183 and 96 s before). The
-  two then compile overloads of the same kernels at the same time, so each part's process
-  serializes numba's cache saves (:mod:`psf_gym._numba_cache`): otherwise one's index write
-  can drop the other's entry.
+  processes end closer together (cold, on this 2-core machine: 148 and 127 s, against 183
+  and 96 s before). The two then compile overloads of the same kernels at the same time, so
+  each part's process serializes numba's cache saves (:mod:`psf_gym._numba_cache`):
+  otherwise one's index write can drop the other's entry. Both solver parts run on every
+  core (see :func:`_all_threads`).
 
 The test suite runs it before its xdist workers start (``tests/conftest.py``), so that the two
 workers do not both compile the same kernels.

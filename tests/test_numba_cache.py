@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import multiprocessing as mp
+import subprocess
+import sys
 
 from numba.core import caching
 
@@ -55,3 +57,13 @@ def test_install_is_idempotent_and_wraps_numbas_save():
     assert _numba_cache.serialize_cache_saves() and _numba_cache.serialize_cache_saves()
     assert caching.IndexDataCacheFile.save.__wrapped__ is not None
     assert _numba_cache.lock_path().endswith(".lock")
+
+
+def test_make_env_locks_the_cache_saves_of_its_process():
+    # (A process of its own: this one installed the lock in conftest.)
+    code = ("from numba.core import caching\n"
+            "from psf_gym.agents.make_env import make_env\n"
+            "assert not hasattr(caching.IndexDataCacheFile.save, '__wrapped__')\n"
+            "make_env('psf_gym/FR3ReachClutter-v0', filter='none', monitor=False).close()\n"
+            "assert hasattr(caching.IndexDataCacheFile.save, '__wrapped__')\n")
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

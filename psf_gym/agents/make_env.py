@@ -17,6 +17,7 @@ from typing import Any
 
 import gymnasium as gym
 
+from psf_gym._numba_cache import serialize_cache_saves
 from psf_gym.errors import InvalidParameterError, UnknownOptionError
 
 FILTER_SETTINGS = ("on", "off", "none")
@@ -82,6 +83,10 @@ def make_env(
     Returns:
         The wrapped env.
     """
+    # ``SubprocVecEnv`` workers call this each in its own process: on a fresh install they
+    # compile the same kernels at once, and numba's unlocked index saves would then drop
+    # each other's overloads (psf_gym._numba_cache).
+    serialize_cache_saves()
     check_env_id(env_id, filter)
     if action_space not in ACTION_SPACES:
         raise UnknownOptionError("action space", action_space, ACTION_SPACES)

@@ -53,7 +53,12 @@ def serialize_cache_saves() -> bool:
         return False
 
     def save(self, key, data):
-        with open(lock_path(), "a") as fh:
+        try:
+            fh = open(lock_path(), "a")  # noqa: SIM115 (closed below, on every path)
+        except OSError:  # (no writable temporary directory: save as numba does)
+            real(self, key, data)
+            return
+        with fh:
             fcntl.flock(fh, fcntl.LOCK_EX)
             try:
                 real(self, key, data)

@@ -67,3 +67,11 @@ def test_make_env_locks_the_cache_saves_of_its_process():
             "make_env('psf_gym/FR3ReachClutter-v0', filter='none', monitor=False).close()\n"
             "assert hasattr(caching.IndexDataCacheFile.save, '__wrapped__')\n")
     subprocess.run([sys.executable, "-c", code], check=True, timeout=120)
+
+
+def test_a_lock_file_that_cannot_be_opened_leaves_the_save_to_numba(tmp_path, monkeypatch):
+    _numba_cache.serialize_cache_saves()
+    monkeypatch.setattr(_numba_cache, "lock_path", lambda: str(tmp_path / "missing" / "x.lock"))
+    cache = caching.IndexDataCacheFile(str(tmp_path), "f", "stamp")
+    cache.save(("sig", 1), ("payload", 1))
+    assert cache.load(("sig", 1)) == ("payload", 1)

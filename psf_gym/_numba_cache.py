@@ -27,8 +27,6 @@ try:
 except ImportError:  # (not on Windows: the saves stay unserialized there)
     fcntl = None
 
-_installed = {"done": False}
-
 
 def lock_path() -> str:
     """The lock file's path (one per user, in the temporary directory)."""
@@ -43,12 +41,12 @@ def serialize_cache_saves() -> bool:
         Whether the lock is in place: False where ``fcntl`` is missing or numba's cache class
         has no ``save`` method to wrap (another numba layout: saves then run as before).
     """
-    if _installed["done"]:
-        return True
     from numba.core import caching
 
     cls = getattr(caching, "IndexDataCacheFile", None)
     real = getattr(cls, "save", None)
+    if getattr(real, "_psf_gym_locked", False):
+        return True
     if fcntl is None or real is None:
         return False
 
@@ -66,6 +64,6 @@ def serialize_cache_saves() -> bool:
                 fcntl.flock(fh, fcntl.LOCK_UN)
 
     save.__wrapped__ = real
+    save._psf_gym_locked = True
     cls.save = save
-    _installed["done"] = True
     return True

@@ -122,16 +122,12 @@ def warm_poisson_side() -> None:
 
     with _all_threads():
         for free, spacing in _random_problems():
-            _warm_side(poisson, free, spacing)
-
-
-def _warm_side(poisson, free: np.ndarray, spacing: float) -> None:
-    poisson.solve(free, spacing, method="sor", tol=1e-3)
-    frozen = np.where(free, 0.01, 0.0)
-    frozen.setflags(write=False)
-    poisson.solve(free, spacing, initial=frozen, method="sor", tol=1e-3)
-    poisson.solve(free, spacing, forcing=np.full(free.shape, -1.0))
-    _warm_alternating(free.shape[0])
+            poisson.solve(free, spacing, method="sor", tol=1e-3)
+            frozen = np.where(free, 0.01, 0.0)
+            frozen.setflags(write=False)
+            poisson.solve(free, spacing, initial=frozen, method="sor", tol=1e-3)
+            poisson.solve(free, spacing, forcing=np.full(free.shape, -1.0))
+            _warm_alternating(free.shape[0])
 
 
 def _warm_alternating(n: int, steps: int = 4) -> None:

@@ -30,7 +30,6 @@ def test_a_failing_part_raises_naming_it(monkeypatch, tmp_path):
 
 
 def test_stand_in_solve_keeps_the_solver_contract():
-
     free = np.zeros((4, 4, 4), dtype=bool)
     free[1:3, 1:3, 1:3] = True
     out = warmup._stand_in_solve(free, 0.1)

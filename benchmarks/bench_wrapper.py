@@ -6,9 +6,11 @@ ratios. Dynamic scene: the whole per-step pipeline (occupancy + buffer + warm Po
 interior grading and ∂h/∂t + QP) broken down by stage, at the 100³ grid with ε = 0.1 for
 several warm tolerances (same run, ratio against 1e-4, the wrapper's default before session 6;
 with the largest error of the warm h against a tight solve of the same free set, relative to
-max h), on the whole grid (``nocrop``: session 14's solve domain instead of the free cells'
-bounding box, ``psf_gym.poisson._crop``, with this session's kernels; every earlier variant
-below runs on the whole grid too), with session 13's step around the solver (``session13``: the
+max h), with session 16's loose update (``wcycle16``: the W-cycle every step instead of
+V-cycles while they have headroom, ``psf_gym.poisson.mixed.LOOSE_V``), on the whole grid
+(``nocrop``: session 14's solve domain instead of the free cells' bounding box,
+``psf_gym.poisson._crop``, with this session's kernels; every earlier variant below runs on
+the whole grid too), with session 13's step around the solver (``session13``: the
 first free layer's mean a dense pass, the geom shapes built and validated anew every step, the
 thread count re-read at every kernel group), with session 12's coarse lists and shell threads
 (``lists12``: extrapolation lists deferred again after every hierarchy patch instead of kept,
@@ -124,9 +126,18 @@ def _warm_start(variant: tuple | None):
     cells, and (``session13``) session 13's step around the solver: the first free layer's
     mean a dense pass, every geom shape built and validated anew each step, the thread count
     re-read from ``/proc/loadavg`` at every kernel group, the unchanged-mask test by
-    ``np.array_equal``; ``variant`` None keeps the defaults."""
+    ``np.array_equal``; ``variant`` None keeps the defaults, ``"wcycle16"`` only switches
+    the loose update to the W-cycle every step (session 16's)."""
     if variant is None:
         yield
+        return
+    if variant == "wcycle16":  # the loose update's W-cycle every step, all else the default
+        saved_v = mixed.LOOSE_V
+        mixed.LOOSE_V = False
+        try:
+            yield
+        finally:
+            mixed.LOOSE_V = saved_v
         return
     windows, shell, loose, carry = variant[:4]
     lists12 = len(variant) > 4 and variant[4]
@@ -158,15 +169,18 @@ def _warm_start(variant: tuple | None):
          _threads.RECHECK_S, pipeline_mod.masks_equal, _crop.ENABLED) = saved
 
 
-BASELINES = {"nocrop": (False, (8, 6, 1.3), True, True),
+BASELINES = {"wcycle16": "wcycle16",
+             "nocrop": (False, (8, 6, 1.3), True, True),
              "session13": (False, (8, 6, 1.3), True, True, False, True),
              "lists12": (False, (8, 6, 1.3), True, True, True),
              "nocarry": (False, (8, 6, 1.3), True, False),
              "session7": (False, (8, 6, 1.3), False, False),
              "session6": (True, (6, 10, 1.4), False, False),
              "noshell": (True, None, False, False)}
-"""Earlier warm starts timed in the same run, all on the whole grid: the default otherwise
-(``nocrop``, session 14's solve domain), session 13's step around the solver (the default
+"""Earlier warm starts timed in the same run: session 16's loose update (``wcycle16``: the
+W-cycle every step instead of V-cycles while they have headroom, ``mixed.LOOSE_V``; the
+default otherwise), then, all on the whole grid: the default otherwise (``nocrop``, session
+14's solve domain), session 13's step around the solver (the default
 solver), session 12's coarse lists and shell threads (the default warm start otherwise), the
 loose update restricting its whole start residual (session 8's, on this session's field and
 shell code), session 7's default (the float64 base with a float32 correction), session 6's,

@@ -233,6 +233,30 @@ def test_block_bounds_cover_the_exact_box_scan_and_stay_below_global(seed):
         assert g <= np.sqrt(d[:3] @ d[:3]) * inv * (1 + 1e-12) + 1e-15
 
 
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000))
+def test_every_block_fill_is_bitwise_the_checked_scan(seed):
+    """The block fill's unchecked interior path and the checked edge path give exactly
+    ``_scan``'s maxima, for every block of the cache (grid edges and the padding included)."""
+    from psf_gym.field_bounds import _PAD, BLOCK, _fill_block, _scan
+
+    rng = np.random.default_rng(seed)
+    shape = tuple(int(v) for v in rng.integers(9, 19, 3))  # (9+: some blocks are inner)
+    h = rng.normal(size=shape) * rng.uniform(1e-3, 10.0)
+    nb_ = tuple(-(-(n + 2 * _PAD) // BLOCK) for n in shape)
+    blocks = np.full((*nb_, 9), -1.0)
+    want = np.empty(9)
+    inner = 0
+    for b in np.ndindex(*nb_):
+        _fill_block(h, blocks, *b)
+        lo = np.array(b, dtype=np.int64) * BLOCK - _PAD
+        hi = lo + BLOCK - 1
+        _scan(h, lo, hi, want)
+        np.testing.assert_array_equal(blocks[b], want)
+        inner += bool(np.all(lo >= 1) and np.all(hi + 1 < np.array(shape)))
+    assert inner > 0  # the unchecked path ran
+
+
 def test_block_cache_is_dropped_on_update():
     grid = VoxelGrid((0, 0, 0), (0.4, 0.4, 0.4), (10, 10, 10))
     psf = SafetyFunction(grid, np.zeros((10, 10, 10)))

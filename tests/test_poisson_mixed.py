@@ -141,6 +141,52 @@ def test_loose_warm_update_runs_on_float32_with_an_exact_residual(monkeypatch):
     assert err[True] <= 1.1 * err[False] + 1e-6 * ref.max()
 
 
+def _loose_chain(n, shift, steps, monkeypatch):
+    """Loose warm solves (3e-3) of the test scene's sphere moving ``shift`` cells a step:
+    each one's (level-1 corrections per cycle, cycles, residual)."""
+    from psf_gym.poisson.hierarchy import invalidate_cache
+
+    gammas = []
+    real = multigrid._correction_cycle
+
+    def spy(levels, l, omega, gamma1=None):
+        if l == 1:
+            gammas.append(multigrid.COARSE_GAMMA if gamma1 is None else gamma1)
+        real(levels, l, omega, gamma1)
+
+    monkeypatch.setattr(multigrid, "_correction_cycle", spy)
+    invalidate_cache()
+    free, s = scene(n)
+    res = solve(free, s, tol=1e-8)
+    out = []
+    for k in range(1, steps + 1):
+        gammas.clear()
+        free, _ = scene(n, offset=shift * k / n)
+        res = solve(free, s, initial=res, tol=3e-3)
+        assert res.converged and res.residual <= 3e-3
+        assert res.residual == pytest.approx(residual_rel(res.h, free, s, -1.0), rel=1e-9)
+        out.append((set(gammas), res.iterations, res.residual))
+    return out
+
+
+def test_loose_updates_run_v_cycles_only_with_headroom(monkeypatch):
+    """A small change per step: after a one-cycle solve with headroom below tol the next runs a
+    V-cycle (one level-1 correction), still in one cycle; a change that one W-cycle only just
+    absorbs keeps the W-cycle (a V-cycle would need two); LOOSE_V off: W-cycles only."""
+    small = _loose_chain(40, 0.15, 5, monkeypatch)
+    assert small[0][0] == {multigrid.COARSE_GAMMA}  # no history yet: the W-cycle
+    for (gammas, _, _), prev in zip(small[1:], small[:-1], strict=True):
+        headroom = prev[1] == 1 and prev[2] <= mixed.LOOSE_V_HEADROOM * 3e-3
+        assert gammas == ({1} if headroom else {multigrid.COARSE_GAMMA})
+    assert sum(g == {1} for g, _, _ in small) >= 3 and all(c == 1 for _, c, _ in small)
+    hard = _loose_chain(72, 0.3, 3, monkeypatch)
+    assert all(g == {multigrid.COARSE_GAMMA} and c == 1 for g, c, _ in hard)
+    assert all(rel > mixed.LOOSE_V_HEADROOM * 3e-3 for _, _, rel in hard)
+    monkeypatch.setattr(mixed, "LOOSE_V", False)
+    assert all(g == {multigrid.COARSE_GAMMA} for g, _, _ in _loose_chain(40, 0.15, 3,
+                                                                          monkeypatch))
+
+
 def test_loose_warm_update_falls_back_to_refinement(monkeypatch):
     """If the float32 cycles stall above tol, refinement goes on from their iterate."""
     from psf_gym.poisson import _split_mixed as km

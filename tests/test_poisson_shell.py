@@ -64,8 +64,8 @@ def test_row_lists_are_the_dilation_and_its_flat_cells(seed, radius):
     red, count = _shell.flat_cells(cells, n, m, lin, kn)
     sh = _shell.Shell(shape)
     lin2, kn2 = np.empty(seeds.size, np.int64), np.empty((seeds.size, 2), np.int64)
-    got_red, got = _shell.shell_lists(idx, len(idx), radius, *shape, m, sh.mark, sh.span,
-                                      sh.rows, lin2, kn2, n)
+    got_red, got = _shell.shell_lists(idx, len(idx), radius, *shape, m, sh.bits, sh.rows,
+                                       lin2, kn2, n)
     assert (got_red, got) == (red, count)
     # The same cells of each colour with the same neighbours (order within a colour is free:
     # the cells of one colour update independently).
@@ -73,11 +73,11 @@ def test_row_lists_are_the_dilation_and_its_flat_cells(seed, radius):
         want = sorted(zip(lin[lo:hi], kn[lo:hi, 0], kn[lo:hi, 1], strict=True))
         have = sorted(zip(lin2[lo:hi], kn2[lo:hi, 0], kn2[lo:hi, 1], strict=True))
         assert want == have
-    assert not sh.mark.any() and not sh.span.any()  # left clean for the next call
+    assert not sh.bits.any()  # left clean for the next call
     if n:  # one cell over the cap: nothing listed, buffers still clean
-        assert _shell.shell_lists(idx, len(idx), radius, *shape, m, sh.mark, sh.span, sh.rows,
+        assert _shell.shell_lists(idx, len(idx), radius, *shape, m, sh.bits, sh.rows,
                                   lin2, kn2, n - 1) == (-1, -1)
-        assert not sh.mark.any() and not sh.span.any()
+        assert not sh.bits.any()
 
 
 def _split_problem(seed, shape, free_fraction, changed_fraction):
@@ -110,7 +110,7 @@ def test_serial_passes_are_bitwise_the_parallel_ones():
     free, m, x, idx = _split_problem(2, shape, 0.8, 0.01)
     sh = _shell.Shell(shape)
     lin, kn = np.empty(free.size, np.int64), np.empty((free.size, 2), np.int64)
-    red, count = _shell.shell_lists(idx, len(idx), 4, *shape, m, sh.mark, sh.span, sh.rows,
+    red, count = _shell.shell_lists(idx, len(idx), 4, *shape, m, sh.bits, sh.rows,
                                     lin, kn, free.size)
     assert count > 100
     a, b = x.copy(), x.copy()

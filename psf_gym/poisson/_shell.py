@@ -25,7 +25,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from psf_gym.poisson._shell_lists import dilate, flat_cells, shell_lists, unmark
+from psf_gym.poisson._shell_lists import dilate, flat_cells, row_words, shell_lists, unmark
 
 RADIUS = 8
 """Shell half-width around the changed cells [cells, city-block]. On the Poisson benchmark
@@ -120,7 +120,7 @@ class Shell:
     def __init__(self, shape: tuple[int, int, int]):
         self.shape = tuple(int(n) for n in shape)
         self.mark = np.zeros(tuple(n + 2 for n in shape), dtype=np.uint8)
-        self.span = np.zeros((2, shape[0] + 2, shape[1] + 2), dtype=np.int64)
+        self.bits = np.zeros((shape[0] + 2, shape[1] + 2, row_words(shape[2])), dtype=np.uint64)
         self.rows = np.empty(((shape[0] + 2) * (shape[1] + 2), 2), dtype=np.int64)
         self._size = int(np.prod(shape))
         cap = _cells_cap(self._size, min(PASSES, LOOSE_PASSES))
@@ -148,7 +148,7 @@ class Shell:
         cap = min(_cells_cap(self._size, passes), len(self.lin))  # (PASSES set after init)
         ball = (4 * radius**3 + 6 * radius**2 + 8 * radius + 3) // 3  # city-block ball
         if count * ball <= ROW_LISTS_WORK * cap:
-            red, free = shell_lists(idx, count, radius, *self.shape, m, self.mark, self.span,
+            red, free = shell_lists(idx, count, radius, *self.shape, m, self.bits,
                                     self.rows, self.lin, self.kn, cap)
         else:
             # Many overlapping balls: the row marks would redo most cells many times before

@@ -1,16 +1,17 @@
 """Listing the shell of :mod:`._shell`: the free cells within a city-block radius of the
 changed cells, as flat split-layout indices with their k neighbours, red cells first.
 
-:func:`shell_lists` marks, row by row, the k-intervals that the changed cells' balls cover;
+:func:`shell_lists` marks, row by row, the k-intervals that the changed cells' balls cover
+(bits of uint64 words per row);
 :func:`dilate` (breadth first, stopping at a cell cap) with :func:`flat_cells` lists the same
 cells for a large change, where the row marks would redo overlapping balls many times.
 """
 
 from __future__ import annotations
 
+import numpy as np
 from numba import njit
 
-from psf_gym.poisson._planes import touch_row
 from psf_gym.poisson._split_io import _pos
 
 
@@ -122,16 +123,65 @@ def _list_cell(m, i, j, kp, lin, kn, listed):
     return listed + 1
 
 
+_ALL = np.uint64(0xFFFFFFFFFFFFFFFF)
+_EVEN = np.uint64(0x5555555555555555)  # the even bit positions (k = 64 w + b: k's parity)
+_ODD = np.uint64(0xAAAAAAAAAAAAAAAA)
+_M1, _M2, _M4 = (np.uint64(0x5555555555555555), np.uint64(0x3333333333333333),
+                 np.uint64(0x0F0F0F0F0F0F0F0F))
+_H01 = np.uint64(0x0101010101010101)
+_ONE = np.uint64(1)
+_DEBRUIJN = np.uint64(0x03F79D71B4CB0A89)
+
+
+def _debruijn_table() -> np.ndarray:
+    # bit b of a one-bit word w: table[(w * _DEBRUIJN mod 2^64) >> 58] = b
+    table = np.zeros(64, np.int64)
+    for b in range(64):
+        table[((1 << b) * int(_DEBRUIJN) % (1 << 64)) >> 58] = b
+    return table
+
+
+_DEBRUIJN_BIT = _debruijn_table()
+
+
+def row_words(n2: int) -> int:
+    """uint64 words per row of the bit marks of :func:`shell_lists` (padded k 0 .. n2 + 1)."""
+    return (n2 + 2 + 63) // 64
+
+
+@njit(inline="always")
+def _popcount(v):
+    v = v - ((v >> _ONE) & _M1)
+    v = (v & _M2) + ((v >> np.uint64(2)) & _M2)
+    v = (v + (v >> np.uint64(4))) & _M4
+    return np.int64((v * _H01) >> np.uint64(56))
+
+
+@njit(inline="always")
+def _mark_interval(words, lo, hi):
+    # Set bits lo..hi (padded k) of one row's words; returns how many were newly set.
+    new = 0
+    for w in range(lo >> 6, (hi >> 6) + 1):
+        s = max(lo, 64 * w) - 64 * w
+        e = min(hi, 64 * w + 63) - 64 * w
+        msk = (_ALL >> np.uint64(63 - (e - s))) << np.uint64(s)
+        new += _popcount(msk & ~words[w])
+        words[w] |= msk
+    return new
+
+
 @njit(cache=True, fastmath=False)
-def shell_lists(idx, count, radius, n0, n1, n2, m, mark, span, rows, lin, kn, cap):
+def shell_lists(idx, count, radius, n0, n1, n2, m, bits, rows, lin, kn, cap):
     """The free cells within city-block distance ``radius`` of ``idx[:count]``, as the
     split-layout lists of :func:`flat_cells` (red first), built row by row.
 
     Each changed cell marks, in every row (i, j) within ``radius`` of it, the k-interval that
-    its city-block ball covers there; the rows are then scanned over the span they were
-    marked in. Same cells as :func:`dilate` (the ball clipped to the grid box: city-block
-    paths stay in the box) followed by :func:`flat_cells`, without the breadth-first queue
-    (100³ moving scene, ~200 changed cells, radius 6: 0.88 ms for those two).
+    its city-block ball covers there, as bits of that row's uint64 words (one masked OR per
+    word, the newly set bits counted by popcount); the touched rows are then read word by
+    word, each colour's set bits lowest first. Same cells as :func:`dilate` (the ball clipped
+    to the grid box: city-block paths stay in the box) followed by :func:`flat_cells`,
+    without the breadth-first queue (100³ moving scene, ~200 changed cells, radius 6: 0.88 ms
+    for those two; 0.42-0.48 ms with a byte per cell, session 16's marks).
 
     Args:
         idx: (cap, 3) int64 padded natural indices of the changed cells.
@@ -139,8 +189,7 @@ def shell_lists(idx, count, radius, n0, n1, n2, m, mark, span, rows, lin, kn, ca
         radius: Dilation [cells].
         n0, n1, n2: Interior grid shape.
         m: Split uint8 mask (see ``_split``).
-        mark: Padded natural uint8 array, 0 on entry and on return.
-        span: (2, n0 + 2, n1 + 2) int64, 0 on entry and on return: each row's marked k-span.
+        bits: (n0 + 2, n1 + 2, :func:`row_words` (n2)) uint64, 0 on entry and on return.
         rows: (>= (n0 + 2) * (n1 + 2), 2) int64 scratch: the touched rows.
         lin, kn: Outputs as in :func:`flat_cells` (at least ``cap`` entries).
         cap: Most shell cells (free or not) to accept.
@@ -149,6 +198,7 @@ def shell_lists(idx, count, radius, n0, n1, n2, m, mark, span, rows, lin, kn, ca
         (number of red cells, number of free cells), or (-1, -1) when the shell has more than
         ``cap`` cells (nothing listed).
     """
+    nw = bits.shape[2]
     nrows = 0
     total = 0
     for c in range(count):
@@ -157,12 +207,16 @@ def shell_lists(idx, count, radius, n0, n1, n2, m, mark, span, rows, lin, kn, ca
             rem = radius - abs(i - i0)
             for j in range(max(1, j0 - rem), min(n1, j0 + rem) + 1):
                 r = rem - abs(j - j0)
-                lo, hi = max(1, k0 - r), min(n2, k0 + r)
-                nrows = touch_row(span, rows, nrows, i, j, lo, hi)
-                row = mark[i, j]
-                for k in range(lo, hi + 1):
-                    total += 1 - row[k]  # (cells newly marked)
-                    row[k] = 1
+                words = bits[i, j]
+                fresh = True
+                for w in range(nw):
+                    if words[w] != 0:
+                        fresh = False
+                        break
+                if fresh:
+                    rows[nrows, 0], rows[nrows, 1] = i, j
+                    nrows += 1
+                total += _mark_interval(words, max(1, k0 - r), min(n2, k0 + r))
         if total > cap:
             break  # too large: stop marking (a large change would mark most of the grid)
     listed = 0
@@ -173,20 +227,17 @@ def shell_lists(idx, count, radius, n0, n1, n2, m, mark, span, rows, lin, kn, ca
                 red = listed
             for r in range(nrows):
                 i, j = rows[r, 0], rows[r, 1]
-                row = mark[i, j]
                 # this colour's cells of the row: padded k of parity color + i + j
-                k1 = span[0, i, j]
-                k1 += (color + i + j + k1) & 1
-                for kp in range(k1, span[1, i, j] + 1, 2):
-                    if row[kp]:
+                parity = _EVEN if ((color + i + j) & 1) == 0 else _ODD
+                for w in range(nw):
+                    v = bits[i, j, w] & parity
+                    while v != 0:
+                        low = v & (~v + _ONE)
+                        kp = 64 * w + _DEBRUIJN_BIT[(low * _DEBRUIJN) >> np.uint64(58)]
                         listed = _list_cell(m, i, j, kp, lin, kn, listed)
+                        v ^= low
     for r in range(nrows):
-        i, j = rows[r, 0], rows[r, 1]
-        row = mark[i, j]
-        for k in range(span[0, i, j], span[1, i, j] + 1):
-            row[k] = 0
-        span[0, i, j] = 0
-        span[1, i, j] = 0
+        bits[rows[r, 0], rows[r, 1], :] = 0
     if total > cap:
         return -1, -1
     return red, listed

@@ -78,6 +78,7 @@ class Hierarchy:
         # The h whose float32 image is split_twin(0).x (a loose warm solve's answer, .mixed).
         self._resume: tuple | None = None
         self.changed_restriction = None  # level-1 scratch of ._local_restrict, on first use
+        self.loose_v = False  # the next loose warm solve may run a V-cycle (.mixed.LOOSE_V)
 
     def split_fine(self) -> SplitFine:
         """The split-layout twin of level 0 with the mask of the last :meth:`build`."""
@@ -195,6 +196,7 @@ class Hierarchy:
         self._pending = None
         self._patched = None
         self._resume = None
+        self.loose_v = False
 
     def keep_iterate(self, h: np.ndarray, restricted: bool, residual: float) -> None:
         """Record that ``h`` is exactly the float64 image of ``split_twin(0).x``, whose mask

@@ -58,6 +58,27 @@ STALL = 0.5
 LOOSE = True
 """Warm starts with ``tol >= SWITCH_REL`` run :func:`solve_loose` (False: :func:`refine` from
 the float64 ``initial``, the baseline)."""
+LOOSE_V = True
+"""Let :func:`solve_loose` run V-cycles (one level-1 correction, where the other solves run the
+W-cycle of :data:`.multigrid.COARSE_GAMMA`) while they have headroom: a loose solve runs a
+V-cycle when the previous one of its hierarchy reached ``tol`` in one cycle with a residual of
+at most :data:`LOOSE_V_HEADROOM` x ``tol``, with no other solve of it in between, else the
+W-cycle (False: always the W-cycle). The
+second level-1 correction (a restriction, a prolongation and a visit of the levels below)
+buys accuracy beyond a loose tolerance where the change per step is small, and a second
+cycle where it is not. 100³ moving scene at the wrapper's 3e-3, in-process rounds
+alternating every 12 steps (60 rounds each), 2 threads, session 17: the W-cycle's step
+9.35 / 8.85 ms (two runs), with this rule 0.95x / 0.96x of it (the solve 0.41 ms shorter);
+the largest residual 2.86e-3 against 1.74e-3 (a second cycle in 0.2% of the steps against
+0.3%), the largest error against a tight solve 1.1e-3 against 2.8e-4 of max h. (Headrooms
+of 0.8 and 1.0 gained 0.93-0.97x and 0.91-0.96x in other runs.) In the test scene's sphere
+moving 0.2-0.3 cells per step through a 40³-72³ box, one W-cycle leaves 1.2e-3 to 2.5e-3
+and a V-cycle after 2.0e-3 or more needs a second cycle: with a headroom of 0.8 every other
+step at 72³ did, with 0.6 one step in 30 of five such chains. ``benchmarks/bench_wrapper.py``
+times the W-cycle (``wcycle16``) in the same run."""
+LOOSE_V_HEADROOM = 0.6
+"""Largest residual, as a fraction of ``tol``, of a one-cycle loose solve after which the next
+one runs a V-cycle."""
 
 
 CARRY_RESTRICTION = True
@@ -144,7 +165,7 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
     Returns:
         (h (nx, ny, nz) float64, relative residual of h, cycles, converged).
     """
-    from psf_gym.poisson.multigrid import NU_FINE, _correction_cycle
+    from psf_gym.poisson.multigrid import COARSE_GAMMA, NU_FINE, _correction_cycle
 
     base = hier.split_twin(0)
     coarse = hier.levels[1]
@@ -170,17 +191,22 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
     h, dst, at = prob.answer()  # (a cropped solve stores straight into the full grid)
     n2 = prob.shape[2]
     stored = False
+    gamma = 1 if LOOSE_V and hier.loose_v else COARSE_GAMMA
+    cycles = 0
     while go and it < max_iter:
         refresh_threads()
         if stored:  # (folded only when a next cycle needs it: usually none does)
             fold_level(coarse, FOLD_WEIGHT)
-        _correction_cycle(levels, 1, omega)
+        _correction_cycle(levels, 1, omega, gamma)
         base.add_prolonged(coarse)
         base.sweep(base.dummy, bc, True, omega, NU_FINE)
         # The answer, its exact test and the next cycle's right-hand side in one pass.
         r2 = km.residual_store_restrict_at(base.x, base.m, bc, inv_s2, dst, at, n2, coarse.b)
         prev, rel, it, stored = rel, math.sqrt(r2) / prob.fnorm, it + 1, True
+        cycles += 1
         go = rel > prob.tol and rel < STALL * prev
+    if cycles:
+        hier.loose_v = cycles == 1 and rel <= LOOSE_V_HEADROOM * prob.tol
     if not stored:  # no cycle ran: ``rel`` is an estimate of the start's (or none)
         rel = math.sqrt(km.residual_store_at(base.x, base.m, bc, inv_s2, dst, at, n2)
                         ) / prob.fnorm

@@ -13,7 +13,8 @@ dominated by cells 1-4 cells from a wall: more coarse cycles inside it do not lo
 last prolongation assigns the fine iterate, so the fine ``x`` is never zeroed.
 The finest level runs in the red-black split layout (:mod:`.split_level`, contiguous SIMD
 loops, ~1.3-1.8x faster per cycle than the natural layout; same iterates up to rounding).
-Level 1 runs a W-cycle (:data:`COARSE_GAMMA`). A solve with constant forcing runs float32
+Level 1 runs a W-cycle (:data:`COARSE_GAMMA`; the loose warm update V-cycles while they
+have headroom, :data:`.mixed.LOOSE_V`). A solve with constant forcing runs float32
 cycles on the finest level (cold: from the FMG start; warm: corrections of the float64
 ``initial``, or, for a loose ``tol``, the cycles on a float32 copy of it) and assembles the
 answer by float64 iterative refinement (:mod:`.mixed`); the reported residual is always the
@@ -87,11 +88,13 @@ def _coarsest_solve(lev: Level) -> None:
     lev.sweep(lev.b, 0.0, False, omega, max(COARSEST_SWEEPS, 4 * max(lev.shape)))
 
 
-def _correction_cycle(levels: list[Level], l: int, omega: float) -> None:
+def _correction_cycle(levels: list[Level], l: int, omega: float,
+                      gamma1: int | None = None) -> None:
     """Approximately solve ``A x_l = b_l`` from ``x_l = 0`` with one cycle below level l.
 
-    Level 1 runs :data:`COARSE_GAMMA` coarse-grid corrections, each followed by
-    :data:`W_SWEEPS` sweeps; the levels below it run V-cycles.
+    Level 1 runs ``gamma1`` (default :data:`COARSE_GAMMA`) coarse-grid corrections, each
+    followed by :data:`W_SWEEPS` sweeps (one: :data:`NU_POST`); the levels below it run
+    V-cycles.
     """
     lev = levels[l]
     if l == len(levels) - 1:
@@ -99,7 +102,7 @@ def _correction_cycle(levels: list[Level], l: int, omega: float) -> None:
         return
     lev.x.fill(0.0)
     lev.sweep(lev.b, 0.0, False, omega, NU_PRE)
-    gamma = COARSE_GAMMA if l == 1 else 1
+    gamma = (COARSE_GAMMA if gamma1 is None else gamma1) if l == 1 else 1
     for _ in range(gamma):
         lev.restrict_residual(lev.b, 0.0, False, levels[l + 1])
         _correction_cycle(levels, l + 1, omega)
@@ -212,6 +215,7 @@ def solve_multigrid(
              and mixed.loose_warm(prob.tol))
     if not loose:
         hier.build_lists()  # (only the loose update applies each of them once)
+        hier.loose_v = False  # (a chain of loose updates starts over with the W-cycle)
     carried = None
     if prob.initial is not None:
         target = hier.split_twin(0) if loose else fine

@@ -232,6 +232,49 @@ def rasterize_shapes(occ, lower, spacing, kinds, offsets, prm, blocks, balls, in
         _slab(occ, i, lower, spacing, kinds, offsets, prm, blocks, balls, inflate)
 
 
+@nb.njit(cache=True)
+def sphere_data(c, r, prm, box):
+    """A sphere's kernel parameters ``prm`` (4,) = (c, r) and AABB ``box`` (6,) = (c - r,
+    c + r) (:attr:`psf_gym.geometry.Shape._kernel_data`)."""
+    for a in range(3):
+        prm[a] = c[a]
+        box[a], box[a + 3] = c[a] - r, c[a] + r
+    prm[3] = r
+
+
+@nb.njit(cache=True)
+def capsule_data(p0, p1, r, half, prm, box, ball):
+    """A capsule's kernel parameters ``prm`` (7,) = (p0, p1, r), AABB ``box`` (6,) and
+    bounding ball ``ball`` (4,) = ((p0 + p1) / 2, half + r), ``half`` = |p1 - p0| / 2."""
+    for a in range(3):
+        prm[a], prm[a + 3] = p0[a], p1[a]
+        box[a] = min(p0[a], p1[a]) - r
+        box[a + 3] = max(p0[a], p1[a]) + r
+        ball[a] = 0.5 * (p0[a] + p1[a])
+    prm[6] = r
+    ball[3] = half + r
+
+
+@nb.njit(cache=True)
+def index_blocks(boxes, lower, spacing, inflate, nx, ny, nz, blocks):
+    """Index blocks ``[lo, hi)`` (n, 6) int64 of the shapes' AABBs ``boxes`` (n, 6) [m] grown
+    by ``inflate`` [m], one extra cell each side, clipped to the grid ``(nx, ny, nz)``;
+    returns the product of the block sides summed over the shapes, each product clipped at 0
+    (the work estimate that picks the parallel kernel)."""
+    total = 0
+    for s in range(boxes.shape[0]):
+        prod = 1
+        for a in range(3):
+            n = nx if a == 0 else (ny if a == 1 else nz)
+            lo = math.ceil((boxes[s, a] - inflate - lower[a]) / spacing - 0.5) - 1
+            hi = math.floor((boxes[s, a + 3] + inflate - lower[a]) / spacing - 0.5) + 2
+            lo, hi = min(max(lo, 0), n), min(max(hi, 0), n)
+            blocks[s, a], blocks[s, a + 3] = lo, hi
+            prod *= hi - lo
+        total += max(prod, 0)
+    return total
+
+
 @nb.njit(cache=True, parallel=True)
 def rasterize_shapes_parallel(occ, lower, spacing, kinds, offsets, prm, blocks, balls, inflate):
     """:func:`rasterize_shapes` on all threads; each owns whole i-slabs (no shared writes)."""

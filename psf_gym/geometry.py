@@ -146,6 +146,14 @@ class Sphere(Shape):
     def _bounding_sphere(self):
         return self.center, self.radius
 
+    @cached_property
+    def _kernel_data(self) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        # The generic packing's values in one compiled call (the moving scene builds ~5
+        # spheres a step: ~20 us each the generic way).
+        prm, box = np.empty(4), np.empty(6)
+        K.sphere_data(self.center, self.radius, prm, box)
+        return K.SPHERE, prm, box, prm.copy()
+
     def transformed(self, position, rotation=None) -> Sphere:
         p, r = _motion(position, rotation)
         return Sphere(r @ self.center + p, self.radius)
@@ -208,6 +216,15 @@ class Capsule(Shape):
     def _bounding_sphere(self):
         half = 0.5 * float(np.linalg.norm(self.p1 - self.p0))
         return 0.5 * (self.p0 + self.p1), half + self.radius
+
+    @cached_property
+    def _kernel_data(self) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+        # The generic packing's values with one compiled call (the norm stays numpy's, so
+        # the ball is bitwise the generic one).
+        prm, box, ball = np.empty(7), np.empty(6), np.empty(4)
+        K.capsule_data(self.p0, self.p1, self.radius,
+                       0.5 * float(np.linalg.norm(self.p1 - self.p0)), prm, box, ball)
+        return K.CAPSULE, prm, box, ball
 
     def transformed(self, position, rotation=None) -> Capsule:
         p, r = _motion(position, rotation)

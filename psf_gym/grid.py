@@ -7,6 +7,7 @@ Cell ``(i, j, k)`` covers ``lower + [i, i+1) * spacing`` (per axis) and has its 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -43,7 +44,10 @@ def check_inflation(inflate) -> float:
         InvalidInputError: If it is not finite.
         InvalidParameterError: If it is negative.
     """
-    infl = float(check_finite("inflate", inflate, shape=()))
+    if type(inflate) is float and math.isfinite(inflate):
+        infl = inflate  # (the common case without the array round trip: ~15 us a call)
+    else:
+        infl = float(check_finite("inflate", inflate, shape=()))
     if infl < 0.0:
         raise InvalidParameterError(f"inflate must be >= 0 [m], got {infl}")
     return infl
@@ -200,24 +204,21 @@ class VoxelGrid:
             boxes.append(box)
             balls.append(ball)
         if kinds:
-            boxes = np.asarray(boxes)
-            # One extra cell each side absorbs rounding; the exact test is in the kernel.
-            n = np.asarray(self.shape * 2)
-            low = np.concatenate([self.lower, self.lower])
-            grow = np.concatenate([np.full(3, -infl), np.full(3, infl)])
-            rel = (boxes + grow - low) / self.spacing - 0.5
-            blocks = np.concatenate(
-                [np.ceil(rel[:, :3]) - 1, np.floor(rel[:, 3:]) + 2], axis=1
-            ).astype(np.int64)
-            blocks = np.clip(blocks, 0, n)
-            offsets = np.cumsum([0] + [len(p) for p in params]).astype(np.int64)
+            # Index blocks of the AABBs (one extra cell each side absorbs rounding; the exact
+            # test is in the kernel) in one compiled call: a dozen numpy calls on (n, 6)
+            # arrays cost ~0.1 ms a step in the moving scene.
+            boxes = np.array(boxes)
+            blocks = np.empty(boxes.shape, dtype=np.int64)
+            cells = int(K.index_blocks(boxes, self.lower, self.spacing, infl, *self._shape,
+                                       blocks))
+            offsets = np.zeros(len(params) + 1, dtype=np.int64)
+            np.cumsum([len(p) for p in params], out=offsets[1:])
             # Threads pay off only for big blocks: a parallel launch on a busy 2-core machine
             # can wait milliseconds for a preempted thread.
-            cells = int(np.prod(blocks[:, 3:] - blocks[:, :3], axis=1).clip(0).sum())
             kernel = (K.rasterize_shapes_parallel if cells >= self.parallel_min_cells
                       else K.rasterize_shapes)
-            kernel(occ, self.lower, self.spacing, np.asarray(kinds, dtype=np.int64), offsets,
-                   np.concatenate(params), blocks, np.asarray(balls), infl)
+            kernel(occ, self.lower, self.spacing, np.array(kinds, dtype=np.int64), offsets,
+                   np.concatenate(params), blocks, np.array(balls), infl)
         return occ
 
     def rasterize_points(self, points) -> np.ndarray:

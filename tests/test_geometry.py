@@ -191,3 +191,22 @@ def test_bad_input(factory, err, match):
     with pytest.raises(err, match=match) as info:
         factory()
     assert isinstance(info.value, PSFError)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000))
+def test_sphere_and_capsule_kernel_data_are_the_generic_packing(seed):
+    """The compiled packing of spheres and capsules is bitwise the generic one (packed
+    parameters, AABB from ``aabb()``, ball from ``_bounding_sphere()``)."""
+    from psf_gym.geometry import Shape
+
+    rng = np.random.default_rng(seed)
+    scale = 10.0 ** rng.uniform(-3, 2)
+    for shape in (Sphere(rng.normal(size=3) * scale, rng.uniform(1e-3, 1.0) * scale),
+                  Capsule(rng.normal(size=3) * scale, rng.normal(size=3) * scale,
+                          rng.uniform(1e-3, 1.0) * scale)):
+        fast, generic = shape._kernel_data, Shape._kernel_data.func(shape)
+        assert fast[0] == generic[0]
+        for a, b in zip(fast[1:], generic[1:], strict=True):
+            assert a.dtype == b.dtype and a.flags.c_contiguous
+            np.testing.assert_array_equal(a, b)

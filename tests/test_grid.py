@@ -129,6 +129,27 @@ def test_parallel_rasterize_matches_serial():
     np.testing.assert_array_equal(grid.rasterize(shapes, 0.05), serial)
 
 
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.0, 0.3))
+def test_index_blocks_are_the_numpy_formula(seed, inflate):
+    """The compiled AABB blocks and work estimate equal the numpy expressions they replace."""
+    from psf_gym import _kernels as K
+
+    rng = np.random.default_rng(seed)
+    grid = VoxelGrid((-1, -1, 0), (1, 1, 2), (int(rng.integers(5, 120)),) * 3)
+    lo = rng.uniform(-1.5, 2.5, (7, 3))
+    boxes = np.concatenate([lo, lo + rng.uniform(-0.1, 0.8, (7, 3))], axis=1)
+    n = np.asarray(grid.shape * 2)
+    grow = np.concatenate([np.full(3, -inflate), np.full(3, inflate)])
+    rel = (boxes + grow - np.concatenate([grid.lower, grid.lower])) / grid.spacing - 0.5
+    want = np.clip(np.concatenate([np.ceil(rel[:, :3]) - 1, np.floor(rel[:, 3:]) + 2],
+                                  axis=1).astype(np.int64), 0, n)
+    got = np.empty_like(want)
+    cells = K.index_blocks(boxes, grid.lower, grid.spacing, inflate, *grid.shape, got)
+    np.testing.assert_array_equal(got, want)
+    assert cells == int(np.prod(want[:, 3:] - want[:, :3], axis=1).clip(0).sum())
+
+
 def test_rasterize_point_cloud_and_single_shape():
     grid = VoxelGrid((0, 0, 0), (1, 1, 1), (20, 20, 20))
     rng = np.random.default_rng(1)

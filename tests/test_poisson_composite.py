@@ -132,8 +132,12 @@ def test_patch_of_cubes_moved_apart_equals_rebuild(n, seed, k):
     free, new = cubes(centres), cubes(centres + step)
     patched = Hierarchy(free.shape)
     patched.build(free, 0.1)
+    every_level = len(patched.levels) == len(patched._all)  # (else it rebuilds anyway)
     idx = np.empty((new.size, 3), dtype=np.int64)
-    patched.patch(new, idx, int(wk.diff_mask(new, free, idx)))
+    count = int(wk.diff_mask(new, free, idx))
+    patched.patch(new, idx, count)
+    # (Above hierarchy.PATCH_MAX_CELLS of the grid the build rebuilds without trying.)
+    tries = every_level and count <= hierarchy.PATCH_MAX_CELLS * new.size
     took = []
     real = hierarchy.patch_levels
     hierarchy.patch_levels = lambda lv, c: took.append(real(lv, c)) or took[-1]
@@ -141,9 +145,11 @@ def test_patch_of_cubes_moved_apart_equals_rebuild(n, seed, k):
         patched.build(new, 0.1)
     finally:
         hierarchy.patch_levels = real
-    assert took == [True]  # patched, not rebuilt
     fresh = Hierarchy(new.shape)
     fresh.build(new, 0.1)
+    # Patched, not rebuilt, unless the move empties a coarse level (a 3³ level's one free
+    # cell, say: n=33, seed=3046, k=4), which the patch leaves to a rebuild.
+    assert took == ([len(fresh.levels) == len(fresh._all)] if tries else [])
     _levels_equal(patched, fresh)
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from contextlib import nullcontext
 from functools import partial
 from typing import NamedTuple
 
@@ -37,6 +38,7 @@ from psf_gym.grid import VoxelGrid
 from psf_gym.interior import extend_interior, extend_interior_in_place
 from psf_gym.layer_labels import LayerLabels
 from psf_gym.poisson import solve
+from psf_gym.poisson._crop import outside_left_unset
 from psf_gym.shape_cache import ShapeCache
 
 Border = bool | Sequence[bool]
@@ -220,15 +222,18 @@ class PSFPipeline:
             t3 = time.perf_counter()
             return BuildTimes((t1 - t0) * 1e3, (t2 - t1) * 1e3, (t3 - t2) * 1e3, 0.0, 0,
                               self._residual)
-        res = solve(
-            free,
-            self.grid.spacing,
-            forcing=self.forcing,
-            # (The result, not just its h: the solver may continue from its own iterate.)
-            initial=self._result if warm else None,
-            tol=self.warm_tol if warm else self.tol,
-            method=self.method,
-        )
+        # A warm build writes the graded interior over every occupied cell of the answer
+        # (below): the cropped solve need not zero the cells outside its box first.
+        with outside_left_unset() if warm and self.interior_layers else nullcontext():
+            res = solve(
+                free,
+                self.grid.spacing,
+                forcing=self.forcing,
+                # (The result, not just its h: the solver may continue from its own iterate.)
+                initial=self._result if warm else None,
+                tol=self.warm_tol if warm else self.tol,
+                method=self.method,
+            )
         t3 = time.perf_counter()
         self._result = res
         self._residual = float(res.residual)

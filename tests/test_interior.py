@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import psf_gym.pipeline as pipeline_mod
 from psf_gym.errors import InvalidParameterError, PSFError
 from psf_gym.field import SafetyFunction
 from psf_gym.geometry import Sphere
@@ -239,3 +242,34 @@ def test_field_advance_into_a_given_array_and_the_pipeline_solution():
         assert not sol[~pipe.free].any() and np.all(sol[pipe.free] > 0)
         np.testing.assert_array_equal(pipe.psf.h, extend_interior(sol, pipe.free))
         assert pipe.psf.h is pipe._result.h or k == 0
+
+
+def test_warm_builds_leave_the_box_outside_to_the_interior(monkeypatch):
+    """The pipeline's warm builds solve on the free cells' box without zeroing its outside
+    (the graded interior writes every occupied cell): the field is bitwise that of builds
+    whose solve zeroed it, and finite everywhere."""
+    from psf_gym.poisson import _crop
+
+    grid = VoxelGrid((0, 0, 0), (1.0, 1.0, 1.0), (40, 40, 40))
+    zeroed = []
+    real = _crop.zero_outside
+    monkeypatch.setattr(_crop, "zero_outside", lambda *a: zeroed.append(1) or real(*a))
+
+    def chain():
+        pipe = PSFPipeline(grid, 0.12, interior_layers=INTERIOR_LAYERS, warm_tol=3e-3)
+        fields = []
+        for k in range(4):
+            pipe.build_from_shapes([Sphere((0.45 + 0.013 * k, 0.5, 0.5), 0.1)], t=0.1 * k)
+            fields.append(pipe.psf.h.copy())
+        return fields
+
+    ours = chain()
+    assert zeroed == [1]  # the cold build only: the box is a crop (the border is buffered)
+    monkeypatch.setattr(_crop, "outside_left_unset", contextlib.nullcontext)
+    monkeypatch.setattr(pipeline_mod, "outside_left_unset", contextlib.nullcontext)
+    zeroed.clear()
+    reference = chain()
+    assert zeroed == [1, 1, 1, 1]
+    for a, b in zip(ours, reference, strict=True):
+        assert np.all(np.isfinite(a))
+        np.testing.assert_array_equal(a, b)

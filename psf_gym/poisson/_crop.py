@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import threading
 import weakref
+from contextlib import contextmanager
 
 import numpy as np
 from numba import njit, prange
@@ -152,9 +153,25 @@ class _State(threading.local):
         self.boxes: dict[tuple, tuple[tuple, tuple]] = {}  # full shape -> (lo, hi)
         # full shape -> (weakref to the last full output, the box view handed to the solver)
         self.outputs: dict[tuple, tuple[weakref.ref, np.ndarray]] = {}
+        self.leave_outside = False  # see outside_left_unset
 
 
 _STATE = _State()
+
+
+@contextmanager
+def outside_left_unset():
+    """Within it, a cropped solve on this thread leaves its output's cells outside the box
+    unset instead of zeroing them: for a caller that writes every blocked cell of the answer
+    before anything reads it (the pipeline's graded interior,
+    :func:`psf_gym.interior.extend_interior_in_place`; every cell outside the box is
+    blocked). The answer breaks the ``h = 0`` on blocked cells of :func:`.solve` until then.
+    (The moving scene at 100³: 3.3 MB of zeros a step that the interior overwrote.)"""
+    prev, _STATE.leave_outside = _STATE.leave_outside, True
+    try:
+        yield
+    finally:
+        _STATE.leave_outside = prev
 
 
 def choose_box(shape: tuple[int, int, int], lo: np.ndarray, hi: np.ndarray
@@ -219,7 +236,8 @@ def solve_cropped(prob: Problem, extent: tuple[np.ndarray, np.ndarray], inner):
             initial = np.ascontiguousarray(initial[sl])
     forcing = None if prob.forcing is None else np.ascontiguousarray(prob.forcing[sl])
     h = np.empty(shape)
-    zero_outside(h, lo, hi)
+    if not _STATE.leave_outside:
+        zero_outside(h, lo, hi)
     view = h[sl]
     sub = prob._replace(free=np.ascontiguousarray(prob.free[sl]), forcing=forcing,
                         initial=initial, resume=resume, out=(h, lo, view))

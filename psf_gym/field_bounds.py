@@ -45,6 +45,28 @@ def _cell(h, i, j, k):
     return 0.0
 
 
+@nb.njit(inline="always", fastmath=False)
+def _axis_terms(out, c, px, py, pz, mxm, mym, mzm):
+    # First differences (both sides) and second differences of one cell along x, y, z.
+    out[0] = max(out[0], abs(px - c), abs(c - mxm))
+    out[1] = max(out[1], abs(py - c), abs(c - mym))
+    out[2] = max(out[2], abs(pz - c), abs(c - mzm))
+    out[3] = max(out[3], abs(px - 2.0 * c + mxm))
+    out[4] = max(out[4], abs(py - 2.0 * c + mym))
+    out[5] = max(out[5], abs(pz - 2.0 * c + mzm))
+
+
+@nb.njit(inline="always", fastmath=False)
+def _mixed(h, i, j, k, c, si, sj, out):
+    # The mixed differences xy, xz, yz of corner (si, sj) of cell (i, j, k), inside the grid.
+    a = h[i + si, j + sj, k] - h[i + si, j, k] - h[i, j + sj, k] + c
+    b = h[i + si, j, k + sj] - h[i + si, j, k] - h[i, j, k + sj] + c
+    e = h[i, j + si, k + sj] - h[i, j + si, k] - h[i, j, k + sj] + c
+    out[6] = max(out[6], abs(a))
+    out[7] = max(out[7], abs(b))
+    out[8] = max(out[8], abs(e))
+
+
 @nb.njit(cache=True, fastmath=False)
 def _scan(h, lo, hi, out):
     """Max |differences| (9,) over cells lo..hi (inclusive, (3,)), written into ``out``.
@@ -67,39 +89,21 @@ def _scan(h, lo, hi, out):
                     px, py, pz = _cell(h, i + 1, j, k), _cell(h, i, j + 1, k), _cell(h, i, j, k + 1)
                     mxm, mym = _cell(h, i - 1, j, k), _cell(h, i, j - 1, k)
                     mzm = _cell(h, i, j, k - 1)
-                out[0] = max(out[0], abs(px - c), abs(c - mxm))
-                out[1] = max(out[1], abs(py - c), abs(c - mym))
-                out[2] = max(out[2], abs(pz - c), abs(c - mzm))
-                out[3] = max(out[3], abs(px - 2.0 * c + mxm))
-                out[4] = max(out[4], abs(py - 2.0 * c + mym))
-                out[5] = max(out[5], abs(pz - 2.0 * c + mzm))
+                _axis_terms(out, c, px, py, pz, mxm, mym, mzm)
                 for si in (-1, 1):
                     for sj in (-1, 1):
                         if inner:
-                            a = h[i + si, j + sj, k] - h[i + si, j, k] - h[i, j + sj, k] + c
-                            b = h[i + si, j, k + sj] - h[i + si, j, k] - h[i, j, k + sj] + c
-                            e = h[i, j + si, k + sj] - h[i, j + si, k] - h[i, j, k + sj] + c
-                        else:
-                            a = (_cell(h, i + si, j + sj, k) - _cell(h, i + si, j, k)
-                                 - _cell(h, i, j + sj, k) + c)
-                            b = (_cell(h, i + si, j, k + sj) - _cell(h, i + si, j, k)
-                                 - _cell(h, i, j, k + sj) + c)
-                            e = (_cell(h, i, j + si, k + sj) - _cell(h, i, j + si, k)
-                                 - _cell(h, i, j, k + sj) + c)
+                            _mixed(h, i, j, k, c, si, sj, out)
+                            continue
+                        a = (_cell(h, i + si, j + sj, k) - _cell(h, i + si, j, k)
+                             - _cell(h, i, j + sj, k) + c)
+                        b = (_cell(h, i + si, j, k + sj) - _cell(h, i + si, j, k)
+                             - _cell(h, i, j, k + sj) + c)
+                        e = (_cell(h, i, j + si, k + sj) - _cell(h, i, j + si, k)
+                             - _cell(h, i, j, k + sj) + c)
                         out[6] = max(out[6], abs(a))
                         out[7] = max(out[7], abs(b))
                         out[8] = max(out[8], abs(e))
-
-
-@nb.njit(inline="always", fastmath=False)
-def _mixed(h, i, j, k, c, si, sj, acc):
-    # The mixed differences of the corner (si, sj) of cell (i, j, k), as in ``_scan``.
-    a = h[i + si, j + sj, k] - h[i + si, j, k] - h[i, j + sj, k] + c
-    b = h[i + si, j, k + sj] - h[i + si, j, k] - h[i, j, k + sj] + c
-    e = h[i, j + si, k + sj] - h[i, j + si, k] - h[i, j, k + sj] + c
-    acc[6] = max(acc[6], abs(a))
-    acc[7] = max(acc[7], abs(b))
-    acc[8] = max(acc[8], abs(e))
 
 
 @nb.njit(cache=True, fastmath=False)
@@ -117,12 +121,7 @@ def _scan_inner(h, i0, j0, k0, out):
                 c = h[i, j, k]
                 px, py, pz = h[i + 1, j, k], h[i, j + 1, k], h[i, j, k + 1]
                 mxm, mym, mzm = h[i - 1, j, k], h[i, j - 1, k], h[i, j, k - 1]
-                out[0] = max(out[0], abs(px - c), abs(c - mxm))
-                out[1] = max(out[1], abs(py - c), abs(c - mym))
-                out[2] = max(out[2], abs(pz - c), abs(c - mzm))
-                out[3] = max(out[3], abs(px - 2.0 * c + mxm))
-                out[4] = max(out[4], abs(py - 2.0 * c + mym))
-                out[5] = max(out[5], abs(pz - 2.0 * c + mzm))
+                _axis_terms(out, c, px, py, pz, mxm, mym, mzm)
                 _mixed(h, i, j, k, c, -1, -1, out)
                 _mixed(h, i, j, k, c, -1, 1, out)
                 _mixed(h, i, j, k, c, 1, -1, out)

@@ -126,8 +126,7 @@ def _list_cell(m, i, j, kp, lin, kn, listed):
 _ALL = np.uint64(0xFFFFFFFFFFFFFFFF)
 _EVEN = np.uint64(0x5555555555555555)  # the even bit positions (k = 64 w + b: k's parity)
 _ODD = np.uint64(0xAAAAAAAAAAAAAAAA)
-_M1, _M2, _M4 = (np.uint64(0x5555555555555555), np.uint64(0x3333333333333333),
-                 np.uint64(0x0F0F0F0F0F0F0F0F))
+_M2, _M4 = np.uint64(0x3333333333333333), np.uint64(0x0F0F0F0F0F0F0F0F)
 _H01 = np.uint64(0x0101010101010101)
 _ONE = np.uint64(1)
 _DEBRUIJN = np.uint64(0x03F79D71B4CB0A89)
@@ -151,7 +150,7 @@ def row_words(n2: int) -> int:
 
 @njit(inline="always")
 def _popcount(v):
-    v = v - ((v >> _ONE) & _M1)
+    v = v - ((v >> _ONE) & _EVEN)
     v = (v & _M2) + ((v >> np.uint64(2)) & _M2)
     v = (v + (v >> np.uint64(4))) & _M4
     return np.int64((v * _H01) >> np.uint64(56))

@@ -192,7 +192,7 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
     n2 = prob.shape[2]
     stored = False
     gamma = 1 if LOOSE_V and hier.loose_v else COARSE_GAMMA
-    cycles = 0
+    it0 = it
     while go and it < max_iter:
         refresh_threads()
         if stored:  # (folded only when a next cycle needs it: usually none does)
@@ -203,10 +203,9 @@ def solve_loose(prob: Problem, hier: Hierarchy, omega: float, it: int, max_iter:
         # The answer, its exact test and the next cycle's right-hand side in one pass.
         r2 = km.residual_store_restrict_at(base.x, base.m, bc, inv_s2, dst, at, n2, coarse.b)
         prev, rel, it, stored = rel, math.sqrt(r2) / prob.fnorm, it + 1, True
-        cycles += 1
         go = rel > prob.tol and rel < STALL * prev
-    if cycles:
-        hier.loose_v = cycles == 1 and rel <= LOOSE_V_HEADROOM * prob.tol
+    if stored:  # (some cycle ran)
+        hier.loose_v = it - it0 == 1 and rel <= LOOSE_V_HEADROOM * prob.tol
     if not stored:  # no cycle ran: ``rel`` is an estimate of the start's (or none)
         rel = math.sqrt(km.residual_store_at(base.x, base.m, bc, inv_s2, dst, at, n2)
                         ) / prob.fnorm
